@@ -1,0 +1,33 @@
+# zenfleet: `make demo` runs the main job, `make test` the tests; both create .venv on first use.
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.zenfleet-installed
+
+.PHONY: demo test test-slow test-all bench lint clean
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	@touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/zenfleet sim
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -m "not slow" -q
+
+# Exit status 5 means "no tests selected": not a failure.
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -m slow -q || [ $$? -eq 5 ]
+
+test-all: test test-slow
+
+bench: $(STAMP)
+	$(BIN)/python bench/world_step.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check zenfleet tests bench
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache .ruff_cache *.egg-info

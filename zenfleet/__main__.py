@@ -1,0 +1,5 @@
+"""`python -m zenfleet` runs the console script."""
+
+from zenfleet.cli import main
+
+raise SystemExit(main())

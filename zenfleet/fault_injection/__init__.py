@@ -1,0 +1,1 @@
+"""Fault injection: packet loss, link faults and robot dropout, scheduled or live."""

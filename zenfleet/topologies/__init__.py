@@ -1,0 +1,1 @@
+"""Communication topologies: adjacency matrices, presets (FC, ring, SW, MH) and graph statistics."""

@@ -1,0 +1,1 @@
+"""Visualisation (the only home of `import rerun`): live streams and saved recordings of a run."""
