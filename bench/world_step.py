@@ -55,17 +55,20 @@ def lidar_methods(rounds: int = 8, ticks: int = 40) -> dict:
     cfg = load_config(None, ["world.n_robots=10"]).world
     world = World(cfg)
     world.reset(0)
-    m, d = world.model, world.data
+    inner = world._batch
+    m = world.model
+    d = inner.batch.get_data(0)
+    mujoco.mj_forward(m, d)
     poses = world.robot_poses()
     box_xy = world.box_poses()[:, :2]
-    groups, bodies = world._ray_groups, world._robot_body
+    groups, bodies = inner._ray_groups, inner._robot_body
     beams = np.arange(360) * 2 * np.pi / 360
     dist = np.zeros(364)
     geom = np.zeros(364, np.int32)
     geomid = np.zeros(1, np.int32)
 
     def batched():
-        world._cast(poses, box_xy)
+        inner._cast(poses[None], box_xy[None])
 
     def multiray():
         for i in range(10):

@@ -43,3 +43,31 @@ def test_reset_reuses_a_world_without_memory_of_the_last_episode():
     fresh = World(make_config().world)
     fresh.reset(7)
     assert world.state_hash() == fresh.state_hash()
+
+
+def test_a_world_in_a_batch_matches_the_world_alone():
+    from zenfleet.world_server.world_batch import WorldBatch
+
+    cfg = make_config().world
+    batch = WorldBatch(cfg, n_worlds=3, n_threads=2)
+    batch.reset([11, 7, 5])
+    alone = World(cfg)
+    alone.reset(7)
+    rng = np.random.default_rng(0)
+    after_reset = []
+    for t in range(60):
+        if t == 30:  # resetting one world mid-run leaves the others untouched
+            batch.reset([99], ids=[2])
+        acts = rng.integers(0, 5, (3, 10))
+        if t >= 30:
+            after_reset.append(acts[2])
+        bf = batch.step(acts).sensors
+        af = alone.step(acts[1]).sensors
+    assert batch.state_hash(1) == alone.state_hash()
+    assert np.array_equal(bf.lidar_m[1], af.lidar_m) and np.array_equal(bf.odom_pose[1], af.odom_pose)
+    fresh = World(cfg)
+    fresh.reset(99)
+    for acts in after_reset:
+        ff = fresh.step(acts).sensors
+    assert batch.state_hash(2) == fresh.state_hash() and int(batch.tick[2]) == 30
+    assert np.array_equal(bf.lidar_m[2], ff.lidar_m)

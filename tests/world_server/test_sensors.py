@@ -41,10 +41,11 @@ def test_odometry_does_not_see_sideways_pushes(quiet_world_cfg):
 
 def test_odometry_drifts_with_wheel_scale_error():
     cfg = make_config("world.odometry.wheel_scale_std=0.02", "world.odometry.noise_std_m_per_sqrt_m=0").world
-    odo = WheelOdometry(cfg.odometry, cfg.robot.wheel_base_m)
-    odo.reset(np.random.default_rng(0), np.zeros((200, 3)))
+    odo = WheelOdometry(cfg.odometry, cfg.robot.wheel_base_m, 200)
+    odo.wheel_scale = 1.0 + np.random.default_rng(0).normal(0, 0.02, size=(200, 2))
+    rows = np.arange(200)
     for _ in range(50):  # 3 m straight
-        delta = odo.update(np.random.default_rng(1), np.full(200, 0.06), np.zeros(200))
+        delta = odo.advance(rows, np.full(200, 0.06), np.zeros(200), np.zeros((200, 2)))
     err = np.hypot(odo.pose[:, 0] - 3.0, odo.pose[:, 1])
     assert 0.005 < np.median(err) < 0.5  # drift grows: unequal wheels curve the estimate
     assert np.std(odo.pose[:, 2]) > 0.01
