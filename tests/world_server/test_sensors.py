@@ -39,16 +39,18 @@ def test_odometry_does_not_see_sideways_pushes(quiet_world_cfg):
     assert abs(frame.odom_pose[0, 0]) < 0.1 * moved  # wheel encoders measure motion along the heading only
 
 
-def test_odometry_drifts_with_wheel_scale_error():
+def test_odometry_drifts_with_wheel_scale_error_and_gyro_bias():
     cfg = make_config("world.odometry.wheel_scale_std=0.02", "world.odometry.noise_std_m_per_sqrt_m=0").world
     odo = WheelOdometry(cfg.odometry, cfg.robot.wheel_base_m, 200)
     odo.wheel_scale = 1.0 + np.random.default_rng(0).normal(0, 0.02, size=(200, 2))
     rows = np.arange(200)
+    bias = np.random.default_rng(1).normal(0, 0.001, size=200)  # rad per step
     for _ in range(50):  # 3 m straight
-        delta = odo.advance(rows, np.full(200, 0.06), np.zeros(200), np.zeros((200, 2)))
-    err = np.hypot(odo.pose[:, 0] - 3.0, odo.pose[:, 1])
-    assert 0.005 < np.median(err) < 0.5  # drift grows: unequal wheels curve the estimate
-    assert np.std(odo.pose[:, 2]) > 0.01
+        delta = odo.advance(rows, np.full(200, 0.06), np.zeros(200), bias, np.zeros((200, 2)))
+    along = odo.pose[:, 0] - 3.0
+    assert 0.01 < np.std(along) < 0.1  # ~1.4 % distance error
+    assert odo.pose[:, 2] == pytest.approx(50 * bias)  # heading drifts with the gyro bias only
+    assert np.std(odo.pose[:, 1]) > 0.01  # and the position follows the drifted heading
     assert delta.shape == (200, 2)
 
 

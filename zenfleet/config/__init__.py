@@ -14,14 +14,19 @@ from zenfleet.config.schema import (
     ArenaConfig,
     BoxConfig,
     BoxDetectorConfig,
+    CommConfig,
     Config,
     GoalZoneConfig,
     ImuConfig,
     LidarConfig,
+    MappingConfig,
     ObstacleConfig,
     OdometryConfig,
+    PolicyConfig,
     Rect,
     RobotConfig,
+    ScoreConfig,
+    TopologyConfig,
     WorldConfig,
 )
 
@@ -32,7 +37,8 @@ def validated(cfg: Config) -> Config:
 
 
 __all__ = [
-    "PALETTE", "ArenaConfig", "BoxConfig", "BoxDetectorConfig", "Config", "ConfigError", "GoalZoneConfig",
-    "ImuConfig", "LidarConfig", "ObstacleConfig", "OdometryConfig", "Rect", "RobotConfig", "WorldConfig",
-    "apply_override", "config_from_dict", "config_to_dict", "dumps_toml", "load_config", "save_config", "validated",
+    "PALETTE", "ArenaConfig", "BoxConfig", "BoxDetectorConfig", "CommConfig", "Config", "ConfigError",
+    "GoalZoneConfig", "ImuConfig", "LidarConfig", "MappingConfig", "ObstacleConfig", "OdometryConfig",
+    "PolicyConfig", "Rect", "RobotConfig", "ScoreConfig", "TopologyConfig", "WorldConfig", "apply_override",
+    "config_from_dict", "config_to_dict", "dumps_toml", "load_config", "save_config", "validated",
 ]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 from zenfleet.config.errors import ConfigError
 
@@ -171,7 +172,8 @@ class LidarConfig:
 
 @dataclass(frozen=True)
 class OdometryConfig:
-    """Wheel odometry: a per-wheel scale error drawn at reset (drift) plus per-step noise."""
+    """Wheel odometry (distance; heading comes from the gyro): a per-wheel scale error drawn at reset plus
+    per-step noise. Heading drift is set by world.imu.gyro_bias_std_radps."""
 
     wheel_scale_std: float = 0.01
     noise_std_m_per_sqrt_m: float = 0.005
@@ -184,7 +186,7 @@ class OdometryConfig:
 @dataclass(frozen=True)
 class ImuConfig:
     gyro_noise_std_radps: float = 0.005
-    gyro_bias_std_radps: float = 0.002
+    gyro_bias_std_radps: float = 0.0005  # after the start-up calibration at standstill (TurtleBot3 does one)
     accel_noise_std_mps2: float = 0.05
 
     def validate(self) -> None:
@@ -316,12 +318,99 @@ def _require_inside(rect: Rect, half: float, key: str) -> None:
     )
 
 
+TOPOLOGY_NAMES = ("fc", "ring", "sw", "sw4", "mh", "custom")
+
+
+@dataclass(frozen=True)
+class TopologyConfig:
+    """Who hears whom. `sw` is Watts-Strogatz k=2 (pinned edge list at N=10), `sw4` its k=4 reading; `mh` has
+    `modules` complete modules in a chain of bridges; `custom` reads `path`. After dropout the topology is
+    rebuilt over the survivors (`preserve`) or the dead are just removed (`none`)."""
+
+    name: Literal["fc", "ring", "sw", "sw4", "mh", "custom"] = "mh"
+    path: str = ""
+    modules: int = 2
+    sw_p: float = 0.1
+    sw_seed: int = 1
+    dropout_mode: Literal["preserve", "none"] = "preserve"
+
+    def validate(self) -> None:
+        require(self.modules >= 1, "modules", f"must be >= 1 (got {self.modules})")
+        require_probability(self.sw_p, "sw_p")
+        require(self.sw_seed >= 0, "sw_seed", f"must be >= 0 (got {self.sw_seed})")
+        require(self.name != "custom" or bool(self.path), "path", "topology 'custom' needs an adjacency file path")
+
+
+@dataclass(frozen=True)
+class MappingConfig:
+    """Each robot's log-odds occupancy map (cells of world.map_cell_m) and what of it is worth sharing."""
+
+    l_occ: float = 0.85  # a return: p = 0.7
+    l_free: float = -0.4  # a pass-through: p = 0.4
+    l_max: float = 4.0  # clamp (p = 0.982), and the scale of the int8 values on the wire
+    class_threshold: float = 0.2  # |L| above this classifies a cell free / occupied; else unknown
+    share_threshold: float = 0.3  # a cell is re-sent when its log-odds moved this much since last sent
+
+    def validate(self) -> None:
+        require_positive(self.l_occ, "l_occ")
+        require(self.l_free < 0, "l_free", f"must be < 0 (got {self.l_free})")
+        require(self.l_max >= max(self.l_occ, -self.l_free), "l_max", "must be at least |l_occ| and |l_free|")
+        require(0 <= self.class_threshold < self.l_max, "class_threshold", "must be in [0, l_max)")
+        require_positive(self.share_threshold, "share_threshold")
+
+
+@dataclass(frozen=True)
+class CommConfig:
+    """Robot-to-robot messages: one per control step to the neighbours (SPEC, Communication)."""
+
+    budget_bytes: int = 600  # ~250 kbps shared by 10 robots at 5 Hz
+    energy_per_message_j: float = 0.01  # charged per message received
+    neighbour_memory_ticks: int = 5  # the observation forgets a neighbour not heard from for this long
+
+    def validate(self) -> None:
+        require(self.budget_bytes >= 128, "budget_bytes", f"must be >= 128 (got {self.budget_bytes})")
+        require_non_negative(self.energy_per_message_j, "energy_per_message_j")
+        require(self.neighbour_memory_ticks >= 1, "neighbour_memory_ticks", "must be >= 1")
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """What drives the robots: the scripted `baseline`, `wander`, `random`, or a `network` (a checkpoint at
+    `path`, or freshly initialised weights of width `hidden` when path is empty)."""
+
+    kind: Literal["baseline", "wander", "random", "network"] = "baseline"
+    path: str = ""
+    hidden: int = 128
+    sampling: Literal["sample", "greedy"] = "sample"
+
+    def validate(self) -> None:
+        require(self.hidden >= 1, "hidden", f"must be >= 1 (got {self.hidden})")
+
+
+@dataclass(frozen=True)
+class ScoreConfig:
+    """score = transport * w_trans + map_accuracy_pct * w_map - energy_j * w_energy (paper 4.8)."""
+
+    w_trans: float = 10.0
+    w_map: float = 1.0
+    w_energy: float = 1.0
+
+    def validate(self) -> None:
+        for name in ("w_trans", "w_map", "w_energy"):
+            require_non_negative(getattr(self, name), name)
+
+
 @dataclass(frozen=True)
 class Config:
     """Root of the configuration: everything a run needs, saved resolved into every run folder."""
 
     seed: int = 0
     world: WorldConfig = field(default_factory=WorldConfig)
+    topology: TopologyConfig = field(default_factory=TopologyConfig)
+    comm: CommConfig = field(default_factory=CommConfig)
+    mapping: MappingConfig = field(default_factory=MappingConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    score: ScoreConfig = field(default_factory=ScoreConfig)
 
     def validate(self) -> None:
         require(self.seed >= 0, "seed", f"must be >= 0 (got {self.seed})")

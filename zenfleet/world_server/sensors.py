@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+
 import numpy as np
 
 from zenfleet.config.schema import BoxDetectorConfig, ImuConfig, LidarConfig, OdometryConfig
@@ -27,13 +28,15 @@ def finish_lidar(raw_m: np.ndarray, cfg: LidarConfig, noise_m: np.ndarray, dropo
 
 
 class WheelOdometry:
-    """Dead reckoning from two wheel encoders with per-wheel scale errors (drift) and per-step noise.
+    """Wheel-and-gyro dead reckoning, as a TurtleBot's odometry: distance from two wheel encoders, heading
+    from the gyro.
 
-    The encoders measure the body's motion along its heading (there is no wheel-slip model, and sideways
-    sliding is invisible to them): left and right wheel travel d = ds -/+ dyaw * b / 2, scaled by (1 + e)
-    with e ~ N(0, wheel_scale_std) drawn per wheel at reset, plus noise with std
-    `noise_std_m_per_sqrt_m * sqrt(|d|)`. The estimate starts at the true start pose (robots are placed at
-    known poses, as the paper's motion capture aligned them). Arrays hold one row per robot.
+    The encoders measure the body's motion along its heading (no wheel-slip model; sideways sliding is
+    invisible to them): left and right wheel travel d = ds -/+ dyaw * b / 2, scaled by (1 + e) with
+    e ~ N(0, wheel_scale_std) drawn per wheel at reset, plus noise with std `noise_std_m_per_sqrt_m *
+    sqrt(|d|)`; ds is their mean. The heading integrates the gyro reading (its bias is the heading drift).
+    The estimate starts at the true start pose (robots are placed at known poses, as the paper's motion
+    capture aligned them). Arrays hold one row per robot.
     """
 
     def __init__(self, cfg: OdometryConfig, wheel_base_m: float, n_rows: int):
@@ -42,21 +45,22 @@ class WheelOdometry:
         self.pose = np.zeros((n_rows, 3))  # estimated x, y, yaw (yaw unwrapped)
         self.wheel_scale = np.ones((n_rows, 2))  # left, right
 
-    def advance(self, rows, ds_m: np.ndarray, dyaw_rad: np.ndarray, wheel_noise: np.ndarray) -> np.ndarray:
-        """Advance `rows` by their true body motion; `wheel_noise` is standard normal (len, 2). Returns the
-        measured (len, 2) delta (ds, dyaw)."""
+    def advance(self, rows, ds_m: np.ndarray, dyaw_rad: np.ndarray, gyro_dyaw_rad: np.ndarray,
+                wheel_noise: np.ndarray) -> np.ndarray:
+        """Advance `rows` by their true body motion (ds, dyaw) as the encoders and the gyro (its integrated
+        reading over the step) saw it; `wheel_noise` is standard normal (len, 2). Returns the measured
+        (len, 2) delta (ds, dyaw)."""
         half_b = self.wheel_base_m / 2
         wheels = np.column_stack([ds_m - dyaw_rad * half_b, ds_m + dyaw_rad * half_b]) * self.wheel_scale[rows]
         wheels = wheels + wheel_noise * (self.cfg.noise_std_m_per_sqrt_m * np.sqrt(np.abs(wheels)))
         ds = wheels.mean(axis=1)
-        dyaw = (wheels[:, 1] - wheels[:, 0]) / self.wheel_base_m
         pose = self.pose[rows]
-        mid = pose[:, 2] + dyaw / 2
+        mid = pose[:, 2] + gyro_dyaw_rad / 2
         pose[:, 0] += ds * np.cos(mid)
         pose[:, 1] += ds * np.sin(mid)
-        pose[:, 2] += dyaw
+        pose[:, 2] += gyro_dyaw_rad
         self.pose[rows] = pose
-        return np.column_stack([ds, dyaw])
+        return np.column_stack([ds, gyro_dyaw_rad])
 
 
 def body_motion(prev: np.ndarray, now: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -70,8 +74,8 @@ def body_motion(prev: np.ndarray, now: np.ndarray) -> tuple[np.ndarray, np.ndarr
 class Imu:
     """Gyro (yaw rate, with a per-robot bias drawn at reset) and planar accelerometer in the body frame.
 
-    The accelerometer reports the mean acceleration over the control step (an IMU averaged at the
-    control rate), not an instantaneous sample that contact spikes would dominate."""
+    Both report means over the control step (an IMU averaged at the control rate): instantaneous samples
+    would be dominated by contact spikes, and the mean rate is what odometry integrates."""
 
     def __init__(self, cfg: ImuConfig, n_rows: int):
         self.cfg = cfg
@@ -79,7 +83,8 @@ class Imu:
 
     def read(self, yaw_rate: np.ndarray, vel_prev: np.ndarray, vel_now: np.ndarray, yaw_now: np.ndarray,
              dt_s: float, gyro_noise: np.ndarray, accel_noise: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(yaw rate (N,), body-frame acceleration (N, 2)) from world-frame planar velocities plus noise."""
+        """(yaw rate (N,), body-frame acceleration (N, 2)) from the step's mean yaw rate and world-frame
+        planar velocities at its ends, plus noise."""
         gyro = yaw_rate + self.gyro_bias + gyro_noise
         acc_w = (vel_now - vel_prev) / dt_s
         c, s = np.cos(yaw_now), np.sin(yaw_now)

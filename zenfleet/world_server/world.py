@@ -8,8 +8,9 @@ import numpy as np
 
 from zenfleet.actions import check_actions
 from zenfleet.config.schema import WorldConfig
+from zenfleet.world_server.frame import SensorFrame
 from zenfleet.world_server.ground_truth import Footprint
-from zenfleet.world_server.world_batch import PHASES, SensorFrame, WorldBatch, static_footprints
+from zenfleet.world_server.world_batch import PHASES, WorldBatch, static_footprints
 
 __all__ = ["PHASES", "SensorFrame", "StepResult", "World"]
 

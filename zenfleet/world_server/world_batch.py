@@ -20,37 +20,11 @@ from zenfleet.config.schema import WorldConfig
 from zenfleet.grid import GridSpec, arena_grid
 from zenfleet.world_server import layout, sensors
 from zenfleet.world_server.delivery import DeliveryTracker, inside_zones
+from zenfleet.world_server.frame import SensorFrame
 from zenfleet.world_server.ground_truth import Disc, Footprint, OrientedBox, rasterize
 from zenfleet.world_server.mjcf import GROUP_SOLID, box_name, build_mjcf, robot_name
 
 PHASES = ("physics", "lidar", "sensors", "task")
-
-
-@dataclass(frozen=True)
-class SensorFrame:
-    """Every robot's readings after a control step. Arrays lead with (N,) in a World, (B, N) in a batch."""
-
-    tick: np.ndarray | int  # control steps since reset ((B,) in a batch)
-    time_s: np.ndarray | float
-    lidar_m: np.ndarray  # (..., n_beams) ranges, beam 0 ahead, counter-clockwise; no return = max range
-    odom_pose: np.ndarray  # (..., 3) odometry estimate x_m, y_m, yaw_rad (yaw wrapped to [-pi, pi))
-    odom_delta: np.ndarray  # (..., 2) measured ds_m along the heading and dyaw_rad over the last step
-    gyro_radps: np.ndarray  # (...,) yaw rate
-    accel_mps2: np.ndarray  # (..., 2) body-frame mean acceleration over the last step (forward, left)
-    box_visible: np.ndarray  # (..., B) bool: box in range, field of view and line of sight
-    box_range_m: np.ndarray  # (..., B) 0 where not visible
-    box_bearing_rad: np.ndarray  # (..., B) relative to the heading, 0 where not visible
-
-    ARRAYS = ("lidar_m", "odom_pose", "odom_delta", "gyro_radps", "accel_mps2", "box_visible", "box_range_m",
-              "box_bearing_rad")
-
-    def world(self, b: int) -> SensorFrame:
-        """World b's frame out of a batch frame (views, no copies)."""
-        return SensorFrame(int(self.tick[b]), float(self.time_s[b]), *(getattr(self, k)[b] for k in self.ARRAYS))
-
-    def for_robot(self, i: int) -> dict:
-        """Robot i's readings out of a single world's frame (what its sensor message carries)."""
-        return {"tick": self.tick, "time_s": self.time_s} | {k: getattr(self, k)[i] for k in self.ARRAYS}
 
 
 @dataclass(frozen=True)
@@ -199,12 +173,14 @@ class WorldBatch:
         noise = self._draw_noise(fresh)
         lidar = sensors.finish_lidar(raw_lidar, cfg.lidar, noise["lidar"], noise["dropout"])
         rows = np.concatenate([np.arange(self.n_robots) + b * self.n_robots for b in fresh])
+        yaw = poses.reshape(-1, 3)[:, 2]
+        mean_rate = np.zeros(self.n_worlds * n) if motion is None else motion[1] / cfg.ctrl_dt_s
+        gyro, accel = self.imu.read(mean_rate, prev_vel.reshape(-1, 3)[:, :2], vel.reshape(-1, 3)[:, :2], yaw,
+                                    cfg.ctrl_dt_s, noise["gyro"], noise["accel"])
         delta = np.zeros((self.n_worlds * n, 2))
         if motion is not None:
-            delta[rows] = self.odometry.advance(rows, motion[0][rows], motion[1][rows], noise["wheels"][rows])
-        yaw = poses.reshape(-1, 3)[:, 2]
-        gyro, accel = self.imu.read(vel.reshape(-1, 3)[:, 2], prev_vel.reshape(-1, 3)[:, :2],
-                                    vel.reshape(-1, 3)[:, :2], yaw, cfg.ctrl_dt_s, noise["gyro"], noise["accel"])
+            delta[rows] = self.odometry.advance(rows, motion[0][rows], motion[1][rows],
+                                                gyro[rows] * cfg.ctrl_dt_s, noise["wheels"][rows])
         visible = sensors.box_candidates(box_range, box_bearing, cfg.box_detector) & box_hit
         det_range, det_bearing = sensors.noisy_detections(box_range, box_bearing, visible, noise["box_range"],
                                                           noise["box_bearing"])

@@ -1,0 +1,355 @@
+"""Wire messages, defined once: msgpack maps with a version key, validated after decoding.
+
+Decoders never raise into the caller: a bad payload yields a `Rejected(reason)` that the receiver counts.
+Keys are short because the robot-to-robot message lives under a ~600-byte budget (SPEC, Communication)."""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+
+import msgpack
+import numpy as np
+
+PROTOCOL_VERSION = 1
+N_ACTIONS = 5
+# Rejection reasons (the counters' keys).
+REASONS = ("too_large", "malformed", "version", "kind", "missing_field", "unknown_field", "type", "shape",
+           "non_finite", "out_of_range", "spoofed")
+
+
+@dataclass(frozen=True)
+class Rejected:
+    reason: str
+    detail: str = ""
+
+
+class _Invalid(Exception):
+    def __init__(self, reason: str, detail: str = ""):
+        super().__init__(detail)
+        self.reason, self.detail = reason, detail
+
+
+# --- robot -> neighbours ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class BoxSighting:
+    """What a robot believes about a box: its position (shared arena frame) and how old that belief is."""
+
+    box: int
+    x_m: float
+    y_m: float
+    age_ticks: int
+
+
+@dataclass(frozen=True)
+class RobotMessage:
+    """Sent by every robot to its neighbours each control step: who, when, where it thinks it is, what it
+    learned (a bounded occupancy-map delta: flat cell indices and quantised log-odds), the boxes it knows
+    of, and the box it is working on (-1: none)."""
+
+    sender: int
+    tick: int
+    time_s: float
+    pose: tuple[float, float, float]
+    cells: np.ndarray = field(default_factory=lambda: np.zeros(0, np.uint32))
+    values: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int8))
+    boxes: tuple[BoxSighting, ...] = ()
+    intent: int = -1
+
+
+def encode_robot_message(m: RobotMessage) -> bytes:
+    width = 2 if (len(m.cells) == 0 or int(m.cells.max()) < 65536) else 4
+    cells = np.asarray(m.cells, dtype="<u2" if width == 2 else "<u4").tobytes()
+    return msgpack.packb(
+        {"v": PROTOCOL_VERSION, "t": "msg", "s": m.sender, "k": m.tick, "ts": m.time_s, "p": list(m.pose),
+         "w": width, "c": cells, "q": np.asarray(m.values, dtype=np.int8).tobytes(),
+         "b": [[b.box, b.x_m, b.y_m, b.age_ticks] for b in m.boxes], "i": m.intent},
+        use_bin_type=True, use_single_float=True,
+    )
+
+
+@dataclass(frozen=True)
+class MessageLimits:
+    """What a receiver accepts: the byte budget, the map size and the task size of this run."""
+
+    max_bytes: int
+    n_cells: int
+    n_robots: int
+    n_boxes: int
+
+
+def decode_robot_message(payload: bytes, owner: int, limits: MessageLimits) -> RobotMessage | Rejected:
+    """A validated RobotMessage, or Rejected. `owner` is the robot whose key the payload arrived on: a
+    message claiming another sender is a spoof."""
+    try:
+        d = _unpack(payload, limits.max_bytes, "msg")
+        _only_keys(d, {"v", "t", "s", "k", "ts", "p", "w", "c", "q", "b", "i"})
+        sender = _int(d, "s", 0, limits.n_robots - 1)
+        tick = _int(d, "k", 0, 2**40)
+        time_s = _float(d, "ts")
+        pose = _floats(d, "p", 3)
+        width = _int(d, "w", 2, 4)
+        if width not in (2, 4):
+            raise _Invalid("out_of_range", "w must be 2 or 4")
+        raw_cells, raw_values = _bytes(d, "c"), _bytes(d, "q")
+        if len(raw_cells) % width or len(raw_cells) // width != len(raw_values):
+            raise _Invalid("shape", "cell indices and values differ in count")
+        cells = np.frombuffer(raw_cells, dtype="<u2" if width == 2 else "<u4").astype(np.uint32)
+        if len(cells) and int(cells.max()) >= limits.n_cells:
+            raise _Invalid("out_of_range", "cell index outside the map")
+        values = np.frombuffer(raw_values, dtype=np.int8).copy()
+        boxes = _boxes(d, limits.n_boxes)
+        intent = _int(d, "i", -1, limits.n_boxes - 1)
+    except _Invalid as exc:
+        return Rejected(exc.reason, exc.detail)
+    if sender != owner:
+        return Rejected("spoofed", f"sender {sender} on robot {owner}'s key")
+    return RobotMessage(sender, tick, time_s, pose, cells, values, boxes, intent)
+
+
+def _boxes(d: dict, n_boxes: int) -> tuple[BoxSighting, ...]:
+    raw = _field(d, "b", list)
+    if len(raw) > n_boxes:
+        raise _Invalid("shape", "more box sightings than boxes")
+    out = []
+    for entry in raw:
+        if not isinstance(entry, list) or len(entry) != 4:
+            raise _Invalid("shape", "a box sighting is [box, x, y, age]")
+        box, x, y, age = entry
+        if not _is_int(box) or not 0 <= box < n_boxes or not _is_int(age) or age < 0:
+            raise _Invalid("out_of_range", "box id or age")
+        if not _is_num(x) or not _is_num(y):
+            raise _Invalid("type", "box position")
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise _Invalid("non_finite", "box position")
+        out.append(BoxSighting(int(box), float(x), float(y), int(age)))
+    return tuple(out)
+
+
+def max_cells_within(m: RobotMessage, budget_bytes: int, n_cells: int) -> int:
+    """How many map cells fit in `m` (its other fields as they are) within `budget_bytes`, for a map of
+    `n_cells` cells (2-byte indices up to 65536 cells, else 4)."""
+    base = len(encode_robot_message(RobotMessage(m.sender, m.tick, m.time_s, m.pose, boxes=m.boxes,
+                                                 intent=m.intent)))
+    width = 2 if n_cells <= 65536 else 4
+
+    def size(n: int) -> int:  # each bin header grows from 2 to 3 bytes past 255 bytes of content
+        return base + (width + 1) * n + (1 if width * n > 255 else 0) + (1 if n > 255 else 0)
+
+    n = max(0, (budget_bytes - base) // (width + 1))
+    while n > 0 and size(n) > budget_bytes:
+        n -= 1
+    return n
+
+
+# --- world <-> robot and operator ------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ActionCommand:
+    robot: int
+    tick: int
+    action: int
+
+
+def encode_action(a: ActionCommand) -> bytes:
+    return msgpack.packb({"v": PROTOCOL_VERSION, "t": "action", "r": a.robot, "k": a.tick, "a": a.action})
+
+
+def decode_action(payload: bytes, owner: int, n_robots: int) -> ActionCommand | Rejected:
+    try:
+        d = _unpack(payload, 256, "action")
+        _only_keys(d, {"v", "t", "r", "k", "a"})
+        robot = _int(d, "r", 0, n_robots - 1)
+        cmd = ActionCommand(robot, _int(d, "k", 0, 2**40), _int(d, "a", 0, N_ACTIONS - 1))
+    except _Invalid as exc:
+        return Rejected(exc.reason, exc.detail)
+    return cmd if robot == owner else Rejected("spoofed", f"robot {robot} on robot {owner}'s key")
+
+
+SENSOR_ARRAYS = {  # name -> per-robot shape suffix ("beams" / "boxes" filled at decode)
+    "lidar_m": ("beams",), "odom_pose": (3,), "odom_delta": (2,), "accel_mps2": (2,), "box_range_m": ("boxes",),
+    "box_bearing_rad": ("boxes",),
+}
+
+
+@dataclass(frozen=True)
+class SensorBundle:
+    """One robot's sensor readings for one tick (float64 on the wire, so both transports see the same bits)."""
+
+    robot: int
+    tick: int
+    time_s: float
+    lidar_m: np.ndarray
+    odom_pose: np.ndarray
+    odom_delta: np.ndarray
+    gyro_radps: float
+    accel_mps2: np.ndarray
+    box_visible: np.ndarray
+    box_range_m: np.ndarray
+    box_bearing_rad: np.ndarray
+
+
+def encode_sensors(s: SensorBundle) -> bytes:
+    d = {"v": PROTOCOL_VERSION, "t": "sensors", "r": s.robot, "k": s.tick, "ts": s.time_s, "g": s.gyro_radps,
+         "bv": np.asarray(s.box_visible, dtype=np.uint8).tobytes()}
+    d |= {name: np.asarray(getattr(s, name), dtype="<f8").tobytes() for name in SENSOR_ARRAYS}
+    return msgpack.packb(d, use_bin_type=True)
+
+
+def decode_sensors(payload: bytes, owner: int, n_beams: int, n_boxes: int) -> SensorBundle | Rejected:
+    try:
+        d = _unpack(payload, 64 + 8 * (n_beams + 8 + 3 * n_boxes) + 64 * len(SENSOR_ARRAYS), "sensors")
+        _only_keys(d, {"v", "t", "r", "k", "ts", "g", "bv", *SENSOR_ARRAYS})
+        robot = _int(d, "r", 0, 2**31)
+        arrays = {}
+        for name, shape in SENSOR_ARRAYS.items():
+            size = {"beams": n_beams, "boxes": n_boxes}.get(shape[0], shape[0])
+            raw = _bytes(d, name)
+            if len(raw) != 8 * size:
+                raise _Invalid("shape", name)
+            arr = np.frombuffer(raw, dtype="<f8").copy()
+            if not np.isfinite(arr).all():
+                raise _Invalid("non_finite", name)
+            arrays[name] = arr
+        visible = np.frombuffer(_bytes(d, "bv"), dtype=np.uint8)
+        if len(visible) != n_boxes or visible.max(initial=0) > 1:
+            raise _Invalid("shape", "bv")
+        bundle = SensorBundle(robot, _int(d, "k", 0, 2**40), _float(d, "ts"), arrays["lidar_m"],
+                              arrays["odom_pose"], arrays["odom_delta"], _float(d, "g"), arrays["accel_mps2"],
+                              visible.astype(bool), arrays["box_range_m"], arrays["box_bearing_rad"])
+    except _Invalid as exc:
+        return Rejected(exc.reason, exc.detail)
+    return bundle if robot == owner else Rejected("spoofed", f"robot {robot} on robot {owner}'s key")
+
+
+_COMMAND = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+
+
+@dataclass(frozen=True)
+class ControlMessage:
+    """Operator or launcher to the fleet: a command word and flat arguments (numbers, strings, lists)."""
+
+    seq: int
+    command: str
+    args: dict = field(default_factory=dict)
+
+
+def encode_control(c: ControlMessage) -> bytes:
+    return msgpack.packb({"v": PROTOCOL_VERSION, "t": "control", "n": c.seq, "c": c.command, "a": c.args},
+                         use_bin_type=True)
+
+
+def decode_control(payload: bytes) -> ControlMessage | Rejected:
+    try:
+        d = _unpack(payload, 4096, "control")
+        _only_keys(d, {"v", "t", "n", "c", "a"})
+        seq = _int(d, "n", 0, 2**62)
+        command = _field(d, "c", str)
+        if not _COMMAND.match(command):
+            raise _Invalid("out_of_range", "command must be a lower-case word")
+        args = _field(d, "a", dict)
+        if len(args) > 16:
+            raise _Invalid("shape", "at most 16 arguments")
+        for key, value in args.items():
+            if not isinstance(key, str) or not _COMMAND.match(key):
+                raise _Invalid("type", "argument names are lower-case words")
+            _check_arg(value)
+    except _Invalid as exc:
+        return Rejected(exc.reason, exc.detail)
+    return ControlMessage(seq, command, args)
+
+
+def _check_arg(value, depth: int = 0) -> None:
+    if isinstance(value, bool) or _is_int(value) or isinstance(value, str) and len(value) <= 256:
+        return
+    if _is_num(value):
+        if not math.isfinite(value):
+            raise _Invalid("non_finite", "argument")
+        return
+    if isinstance(value, list) and depth == 0 and len(value) <= 256:
+        for v in value:
+            _check_arg(v, depth + 1)
+        return
+    raise _Invalid("type", "arguments are numbers, short strings or flat lists of them")
+
+
+# --- decoding helpers ------------------------------------------------------------------------------------
+
+def _unpack(payload: bytes, max_bytes: int, kind: str) -> dict:
+    if not isinstance(payload, bytes | bytearray | memoryview):
+        raise _Invalid("type", "payload is not bytes")
+    if len(payload) > max_bytes:
+        raise _Invalid("too_large", f"{len(payload)} > {max_bytes} bytes")
+    try:
+        d = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises many types (ExtraData, FormatError, ValueError, ...)
+        raise _Invalid("malformed", type(exc).__name__) from None
+    if not isinstance(d, dict):
+        raise _Invalid("malformed", "not a map")
+    if d.get("v") != PROTOCOL_VERSION:
+        raise _Invalid("version", f"version {d.get('v')!r}, expected {PROTOCOL_VERSION}")
+    if d.get("t") != kind:
+        raise _Invalid("kind", f"kind {d.get('t')!r}, expected {kind!r}")
+    return d
+
+
+def _only_keys(d: dict, allowed: set[str]) -> None:
+    missing = allowed - set(d)
+    if missing:
+        raise _Invalid("missing_field", sorted(missing)[0])
+    extra = set(d) - allowed
+    if extra:
+        raise _Invalid("unknown_field", sorted(extra)[0])
+
+
+def _field(d: dict, key: str, kind: type):
+    value = d[key]
+    if not isinstance(value, kind):
+        raise _Invalid("type", key)
+    return value
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _int(d: dict, key: str, lo: int, hi: int) -> int:
+    v = d[key]
+    if not _is_int(v):
+        raise _Invalid("type", key)
+    if not lo <= v <= hi:
+        raise _Invalid("out_of_range", key)
+    return v
+
+
+def _float(d: dict, key: str) -> float:
+    v = d[key]
+    if not _is_num(v):
+        raise _Invalid("type", key)
+    if not math.isfinite(v):
+        raise _Invalid("non_finite", key)
+    return float(v)
+
+
+def _floats(d: dict, key: str, n: int) -> tuple[float, ...]:
+    v = d[key]
+    if not isinstance(v, list) or len(v) != n:
+        raise _Invalid("shape", key)
+    if not all(_is_num(x) for x in v):
+        raise _Invalid("type", key)
+    if not all(math.isfinite(x) for x in v):
+        raise _Invalid("non_finite", key)
+    return tuple(float(x) for x in v)
+
+
+def _bytes(d: dict, key: str) -> bytes:
+    v = d[key]
+    if not isinstance(v, bytes):
+        raise _Invalid("type", key)
+    return v

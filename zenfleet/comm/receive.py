@@ -1,0 +1,60 @@
+"""The receive path every robot message takes, in both transports: fault hook, validation, ledger, energy."""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable
+
+import numpy as np
+
+from zenfleet.comm.ledger import MessageLedger
+from zenfleet.comm.messages import MessageLimits, Rejected, RobotMessage, decode_robot_message
+
+# fault hook: (sender, receiver, tick) -> True to deliver, False to drop. Fault injection plugs in here.
+LinkFilter = Callable[[int, int, int], bool]
+
+
+def deliver_all(sender: int, receiver: int, tick: int) -> bool:
+    return True
+
+
+class ReceivePath:
+    """Ordered as a radio link: a message lost to a fault never reaches the decoder; one that arrives is
+    validated (a malformed or spoofed one is counted by reason and dropped); a delivered message costs its
+    receiver `energy_per_message_j` (SPEC: energy per *received* message)."""
+
+    def __init__(self, ledger: MessageLedger, limits: MessageLimits, energy_per_message_j: float,
+                 link_filter: LinkFilter = deliver_all):
+        self.ledger = ledger
+        self.limits = limits
+        self.energy_per_message_j = energy_per_message_j
+        self.link_filter = link_filter
+        self.energy_j = np.zeros(ledger.n)
+        self.rejected: list[Counter] = [Counter() for _ in range(ledger.n)]
+
+    def sent(self, sender: int, receiver: int, n_bytes: int) -> None:
+        self.ledger.sent[sender, receiver] += 1
+        self.ledger.bytes_sent[sender, receiver] += n_bytes
+
+    def arrive(self, sender: int, receiver: int, tick: int, payload: bytes,
+               decode: Callable[[], RobotMessage | Rejected] | None = None) -> RobotMessage | None:
+        """Pass one payload that `sender` sent to `receiver`; returns the message if delivered. `decode` may
+        supply the decoded payload (the local transport decodes each payload once for all its receivers)."""
+        if not self.link_filter(sender, receiver, tick):
+            self.ledger.dropped_fault[sender, receiver] += 1
+            return None
+        result = decode_robot_message(payload, sender, self.limits) if decode is None else decode()
+        if isinstance(result, Rejected):
+            self.ledger.dropped_invalid[sender, receiver] += 1
+            self.rejected[receiver][result.reason] += 1
+            return None
+        self.ledger.delivered[sender, receiver] += 1
+        self.ledger.bytes_delivered[sender, receiver] += len(payload)
+        self.energy_j[receiver] += self.energy_per_message_j
+        return result
+
+    def rejected_totals(self) -> dict[str, int]:
+        total: Counter = Counter()
+        for c in self.rejected:
+            total.update(c)
+        return dict(total)

@@ -1,0 +1,59 @@
+"""What a robot believes about the boxes: from its own detections and from what neighbours relay."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from zenfleet.comm.messages import BoxSighting
+from zenfleet.config.schema import GoalZoneConfig
+
+
+class BoxMemory:
+    """Per robot row and box: estimated x, y (shared arena frame, through the robot's own odometry) and the
+    tick the estimate refers to (-1: unknown). Newer beliefs replace older ones, wherever they come from."""
+
+    def __init__(self, n_rows: int, zones: tuple[GoalZoneConfig, ...]):
+        self.zones = zones
+        n_boxes = len(zones)
+        self.xy = np.zeros((n_rows, n_boxes, 2))
+        self.seen_tick = np.full((n_rows, n_boxes), -1, dtype=np.int64)
+        bounds = np.array([z.rect.bounds for z in zones])
+        self._zone_lo = bounds[:, [0, 2]]
+        self._zone_hi = bounds[:, [1, 3]]
+        self.goal_xy = np.array([[z.x_m, z.y_m] for z in zones])
+
+    def reset(self) -> None:
+        self.xy[:] = 0.0
+        self.seen_tick[:] = -1
+
+    def observe(self, poses: np.ndarray, visible: np.ndarray, range_m: np.ndarray, bearing: np.ndarray,
+                tick: int) -> None:
+        """Own detections (rows, boxes) placed in the arena frame from each robot's odometry pose."""
+        heading = poses[:, 2:3] + bearing
+        x = poses[:, 0:1] + range_m * np.cos(heading)
+        y = poses[:, 1:2] + range_m * np.sin(heading)
+        self.xy[visible] = np.stack([x, y], axis=-1)[visible]
+        self.seen_tick[visible] = tick
+
+    def hear(self, row: int, sightings: tuple[BoxSighting, ...], sent_tick: int) -> None:
+        for s in sightings:
+            when = sent_tick - s.age_ticks
+            if when > self.seen_tick[row, s.box]:
+                self.xy[row, s.box] = (s.x_m, s.y_m)
+                self.seen_tick[row, s.box] = when
+
+    def sightings(self, row: int, tick: int) -> tuple[BoxSighting, ...]:
+        known = np.flatnonzero(self.seen_tick[row] >= 0)
+        return tuple(BoxSighting(int(k), float(self.xy[row, k, 0]), float(self.xy[row, k, 1]),
+                                 int(tick - self.seen_tick[row, k])) for k in known)
+
+    def in_goal(self) -> np.ndarray:
+        """(R, boxes): the believed position lies inside the box's own goal zone."""
+        return ((self.xy >= self._zone_lo) & (self.xy <= self._zone_hi)).all(axis=-1)
+
+    def target(self, poses: np.ndarray) -> np.ndarray:
+        """(R,) the nearest known box not believed delivered, -1 if none."""
+        d = np.linalg.norm(self.xy - poses[:, None, :2], axis=-1)
+        d = np.where((self.seen_tick >= 0) & ~self.in_goal(), d, np.inf)
+        best = d.argmin(axis=1)
+        return np.where(np.isfinite(d[np.arange(len(d)), best]), best, -1)

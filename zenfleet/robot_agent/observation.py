@@ -1,0 +1,102 @@
+"""The 81-dim observation, identical in the trainer, the twin and the robot process (pure numpy).
+
+Built only from the robot's own sensors, its own map and memories, and the messages it received: a robot
+knows the others only through communication (and whatever its LiDAR happens to hit).
+
+| name            | slice   | size | units / source                                  | normalisation                     |
+| --------------- | ------- | ---- | ----------------------------------------------- | --------------------------------- |
+| lidar_sectors   | 0:24    | 24   | m, min range per 15 deg sector, sector 0 ahead,  | / max_range -> [0, 1]             |
+|                 |         |      | counter-clockwise                               |                                   |
+| odom_xy         | 24:26   | 2    | m, odometry position estimate                   | / (arena/2), clipped [-1, 1]      |
+| odom_heading    | 26:28   | 2    | cos, sin of odometry yaw                        | [-1, 1]                           |
+| odom_motion     | 28:30   | 2    | ds (m), dyaw (rad) over the last step           | / (speed*dt), clipped [-1, 1]     |
+| imu             | 30:32   | 2    | gyro rad/s; forward acceleration m/s^2          | / turn rate; / 5; clipped [-1, 1] |
+| action_history  | 32:47   | 15   | last 3 actions, one-hot, most recent first      | {0, 1}                            |
+| neighbours_heard| 47:48   | 1    | in-neighbours heard this tick                   | / in-degree -> [0, 1]             |
+| neighbours_near | 48:56   | 8    | 2 nearest recently heard: range, cos, sin of     | range / arena, age / memory;      |
+|                 |         |      | bearing, age in ticks (absent: 1, 0, 0, 1)      | [0, 1] and [-1, 1]                |
+| map_patch       | 56:72   | 16   | own map at a 4 x 4 grid, 0.4 m apart, centred   | tanh(L/2): -1 free, 0 unknown,    |
+|                 |         |      | on the robot, robot-aligned                     | +1 occupied                       |
+| target_box      | 72:77   | 5    | nearest known undelivered box: known, range,    | range / arena, age / 50;          |
+|                 |         |      | cos, sin of bearing, age (absent: 0, 1, 0, 0, 1)| [0, 1] and [-1, 1]                |
+| target_goal     | 77:80   | 3    | that box's goal seen from the box: cos, sin     | relative to the robot heading;    |
+|                 |         |      | of direction, distance (absent: 0, 0, 1)        | distance / arena                  |
+| episode_clock   | 80:81   | 1    | ticks since reset                               | / episode_steps -> [0, 1]         |
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from zenfleet.actions import N_ACTIONS
+
+OBS_LAYOUT_VERSION = 1
+N_SECTORS = 24
+HISTORY = 3
+BOX_AGE_SCALE_TICKS = 50
+ACCEL_SCALE_MPS2 = 5.0
+PATCH_OFFSETS_M = np.array([-0.6, -0.2, 0.2, 0.6])
+
+
+@dataclass(frozen=True)
+class Feature:
+    name: str
+    size: int
+    low: float  # documented range of every entry
+    high: float
+
+
+LAYOUT: tuple[Feature, ...] = (
+    Feature("lidar_sectors", N_SECTORS, 0.0, 1.0),
+    Feature("odom_xy", 2, -1.0, 1.0),
+    Feature("odom_heading", 2, -1.0, 1.0),
+    Feature("odom_motion", 2, -1.0, 1.0),
+    Feature("imu", 2, -1.0, 1.0),
+    Feature("action_history", HISTORY * N_ACTIONS, 0.0, 1.0),
+    Feature("neighbours_heard", 1, 0.0, 1.0),
+    Feature("neighbours_near", 8, -1.0, 1.0),
+    Feature("map_patch", 16, -1.0, 1.0),
+    Feature("target_box", 5, -1.0, 1.0),
+    Feature("target_goal", 3, -1.0, 1.0),
+    Feature("episode_clock", 1, 0.0, 1.0),
+)
+
+
+def _slices() -> dict[str, slice]:
+    out, start = {}, 0
+    for f in LAYOUT:
+        out[f.name] = slice(start, start + f.size)
+        start += f.size
+    return out
+
+
+SLICES = _slices()
+OBS_DIM = sum(f.size for f in LAYOUT)
+assert OBS_DIM == 81, OBS_DIM
+OBS_LOW = np.concatenate([np.full(f.size, f.low) for f in LAYOUT])
+OBS_HIGH = np.concatenate([np.full(f.size, f.high) for f in LAYOUT])
+
+
+def lidar_sectors(lidar_m: np.ndarray, max_range_m: float) -> np.ndarray:
+    """(R, 24) minimum range per sector; sector s is centred on beam direction s * 15 degrees."""
+    n = lidar_m.shape[1]
+    sector = np.floor(((np.arange(n) + 0.5 * n / N_SECTORS) % n) / (n / N_SECTORS)).astype(int)
+    order = np.argsort(sector, kind="stable")
+    starts = np.searchsorted(sector[order], np.arange(N_SECTORS))
+    return np.minimum.reduceat(lidar_m[:, order], starts, axis=1) / max_range_m
+
+
+def relative(poses: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Range and bearing (relative to heading) from each robot (R, 3) to points (R, K, 2)."""
+    d = xy - poses[:, None, :2]
+    return np.hypot(d[..., 0], d[..., 1]), np.arctan2(d[..., 1], d[..., 0]) - poses[:, None, 2]
+
+
+def patch_points(poses: np.ndarray) -> np.ndarray:
+    """(R, 16, 2) map sample points on a robot-aligned 4 x 4 grid around each robot."""
+    fx, fy = np.meshgrid(PATCH_OFFSETS_M, PATCH_OFFSETS_M, indexing="ij")
+    fx, fy = fx.ravel(), fy.ravel()
+    c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
+    return np.stack([poses[:, 0:1] + c * fx - s * fy, poses[:, 1:2] + s * fx + c * fy], axis=-1)
