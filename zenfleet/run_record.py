@@ -20,6 +20,8 @@ MANIFEST = "manifest.json"
 EVENTS = "events.jsonl"
 METRICS = "metrics.json"
 CONFIG = "config.toml"
+TRAJECTORY = "trajectory.csv"
+TRAJECTORY_COLUMNS = ("tick", "robot", "x_m", "y_m", "yaw_rad", "vx_mps", "vy_mps", "yaw_rate_radps", "action")
 
 
 def new_run_id(command: str, seed: int) -> str:
@@ -34,30 +36,48 @@ def write_json_atomic(path: Path, data: Any) -> None:
 
 
 class RunRecord:
-    """Creates `root/run_id/` with config.toml and a manifest (status "running") before anything runs.
+    """The run folder contract (README, Run folders), written so that a killed run stays readable.
 
-    Events are appended and flushed one line at a time; metrics are replaced atomically whenever written;
-    `finish` stamps the final status. A SIGKILLed run thus leaves a manifest saying "running", every event
-    up to the kill, and the last metrics snapshot."""
+    Created before anything runs, with config.toml and manifest.json (run_id, resolved config, seed,
+    versions, status "running"). events.jsonl gets one JSON object per line (at least `tick` and `kind`),
+    flushed as it happens; metrics.json is replaced atomically whenever written; trajectory.csv gets one row
+    per robot per tick, flushed every tick; `finish` stamps the final status. A SIGKILLed run thus leaves a
+    manifest saying "running", every event and trajectory row up to the kill, and the last metrics."""
 
-    def __init__(self, root: str | Path, command: str, cfg: Config, argv: list[str], run_id: str | None = None):
-        self.run_id = run_id or new_run_id(command, cfg.seed)
-        self.path = Path(root) / self.run_id
-        self.path.mkdir(parents=True, exist_ok=False)
+    def __init__(self, command: str, cfg: Config, argv: list[str], root: str | Path = "runs",
+                 run_id: str | None = None, path: str | Path | None = None):
+        self.run_id = run_id or (Path(path).name if path else new_run_id(command, cfg.seed))
+        self.path = Path(path) if path else Path(root) / self.run_id
+        self.path.mkdir(parents=True, exist_ok=bool(path))
+        if any(self.path.iterdir()):
+            raise FileExistsError(f"run folder {self.path} is not empty")
         (self.path / CONFIG).write_text(dumps_toml(config_to_dict(cfg)))
         self.manifest: dict[str, Any] = {
             "run_id": self.run_id, "command": command, "argv": argv, "seed": cfg.seed, "status": "running",
-            "started_at": _now(), "zenfleet_version": __version__, "python": platform.python_version(),
-            "host": socket.gethostname(), "pid": os.getpid(), "packages": _package_versions(),
+            "started_at": _now(), "config": config_to_dict(cfg), "host": socket.gethostname(), "pid": os.getpid(),
+            "versions": {"zenfleet": __version__, "python": platform.python_version(), **_package_versions()},
         }
         write_json_atomic(self.path / MANIFEST, self.manifest)
         self._events = open(self.path / EVENTS, "a", buffering=1)  # noqa: SIM115  # line-buffered, closed in finish
+        self._trajectory = None
         self.n_events = 0
+        self.last_tick = 0
 
-    def event(self, kind: str, **fields: Any) -> None:
-        record = {"kind": kind, "wall_time": _now(), **fields}
+    def event(self, kind: str, tick: int, **fields: Any) -> None:
+        self.last_tick = max(self.last_tick, int(tick))
+        record = {"kind": kind, "tick": int(tick), "wall_time": _now(), **fields}
         self._events.write(json.dumps(record, sort_keys=True, default=_jsonable) + "\n")
         self.n_events += 1
+
+    def trajectory(self, tick: int, poses, velocities, actions) -> None:
+        """One row per robot: true pose, velocity and the action it took at this tick."""
+        if self._trajectory is None:
+            self._trajectory = open(self.path / TRAJECTORY, "w")  # noqa: SIM115  # closed in finish
+            self._trajectory.write(",".join(TRAJECTORY_COLUMNS) + "\n")
+        rows = [f"{tick},{i},{p[0]:.5f},{p[1]:.5f},{p[2]:.5f},{v[0]:.5f},{v[1]:.5f},{v[2]:.5f},{int(a)}"
+                for i, (p, v, a) in enumerate(zip(poses, velocities, actions, strict=True))]
+        self._trajectory.write("\n".join(rows) + "\n")
+        self._trajectory.flush()
 
     def write_metrics(self, metrics: dict[str, Any]) -> None:
         write_json_atomic(self.path / METRICS, metrics)
@@ -65,8 +85,10 @@ class RunRecord:
     def finish(self, status: str, **extra: Any) -> None:
         if self._events.closed:
             return
-        self.event("run_finished", status=status)
+        self.event("run_finished", self.last_tick, status=status)
         self._events.close()
+        if self._trajectory is not None:
+            self._trajectory.close()
         self.manifest.update(status=status, finished_at=_now(), **extra)
         write_json_atomic(self.path / MANIFEST, self.manifest)
 

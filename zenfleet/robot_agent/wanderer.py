@@ -1,17 +1,15 @@
-"""A scripted baseline controller: drive ahead, turn away from close obstacles (pure numpy, no learning)."""
+"""A scripted reactive controller: drive ahead, turn away from close obstacles (pure numpy, no learning)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from zenfleet.actions import N_ACTIONS, Action
+from zenfleet.actions import Action
 
 
-def wander_actions(
-    lidar_m: np.ndarray, rng: np.random.Generator, clearance_m: float = 0.45, sector_deg: float = 35.0,
-    turn_prob: float = 0.05,
-) -> np.ndarray:
-    """One action per robot from its (N, beams) LiDAR ranges.
+def wander_actions(lidar_m: np.ndarray, uniforms: np.ndarray, clearance_m: float = 0.45,
+                   sector_deg: float = 35.0, turn_prob: float = 0.05) -> np.ndarray:
+    """One action per robot from its (N, beams) LiDAR ranges and two uniforms [0, 1) per robot (N, >=2).
 
     Blocked ahead (minimum range in the front sector below `clearance_m`): turn towards the side whose
     sector is more open. Otherwise forward, with an occasional random turn so robots spread out."""
@@ -25,19 +23,6 @@ def wander_actions(
     blocked = lidar_m[:, front].min(axis=1) < clearance_m
     left_open = lidar_m[:, left].mean(axis=1) >= lidar_m[:, right].mean(axis=1)
     turn = np.where(left_open, Action.TURN_LEFT, Action.TURN_RIGHT)
-    random_turn = rng.random(len(lidar_m)) < turn_prob
-    random_dir = np.where(rng.random(len(lidar_m)) < 0.5, Action.TURN_LEFT, Action.TURN_RIGHT)
-    actions = np.where(blocked, turn, np.where(random_turn, random_dir, Action.FORWARD))
-    return actions.astype(np.int64)
-
-
-def random_actions(n_robots: int, rng: np.random.Generator) -> np.ndarray:
-    """Uniformly random actions: the floor any learned policy must beat."""
-    return rng.integers(0, N_ACTIONS, size=n_robots)
-
-
-def stop_actions(n_robots: int) -> np.ndarray:
-    return np.full(n_robots, int(Action.STOP), dtype=np.int64)
-
-
-
+    random_turn = uniforms[:, 0] < turn_prob
+    random_dir = np.where(uniforms[:, 1] < 0.5, Action.TURN_LEFT, Action.TURN_RIGHT)
+    return np.where(blocked, turn, np.where(random_turn, random_dir, Action.FORWARD)).astype(np.int64)

@@ -1,0 +1,56 @@
+"""Run metrics (paper 4.8): transport, map accuracy, energy, the composite score and its normalisation.
+
+Map accuracy (SPEC): over every cell of the ground-truth grid (the arena and its wall border), the fraction a
+robot's map classifies as the ground truth does (free as free, occupied as occupied; unknown counts as
+wrong). The fleet figure averages the active robots; the union figure scores the maps fused by taking, cell
+by cell, the most confident robot's value."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from zenfleet.config.schema import MappingConfig, ScoreConfig
+
+
+def map_accuracy(classes: np.ndarray, ground_truth: np.ndarray) -> np.ndarray:
+    """(R,) accuracy in [0, 1] of class maps (R, cells) of +1 occupied / -1 free / 0 unknown."""
+    gt = np.asarray(ground_truth, dtype=bool).reshape(-1)
+    correct = np.where(gt, classes == 1, classes == -1)
+    return correct.mean(axis=-1)
+
+
+def union_classes(logodds: np.ndarray, cfg: MappingConfig) -> np.ndarray:
+    """Fused (cells,) classes: per cell the value of the most confident map."""
+    pick = np.abs(logodds).argmax(axis=0)
+    fused = logodds[pick, np.arange(logodds.shape[1])]
+    return (fused > cfg.class_threshold).astype(np.int8) - (fused < -cfg.class_threshold).astype(np.int8)
+
+
+def composite_score(transport: float, map_accuracy_pct: float, energy_j: float, w: ScoreConfig) -> float:
+    """score = transport x w_trans + map x w_map - energy x w_energy (defaults: the paper's 10, 1, 1)."""
+    return transport * w.w_trans + map_accuracy_pct * w.w_map - energy_j * w.w_energy
+
+
+@dataclass(frozen=True)
+class Normalisation:
+    """Min-max rescaling to 0-100 with the constants of one experiment, stored with its results."""
+
+    score_min: float
+    score_max: float
+
+    @classmethod
+    def fit(cls, scores) -> Normalisation:
+        scores = np.asarray(scores, dtype=float)
+        return cls(float(scores.min()), float(scores.max()))
+
+    def apply(self, scores) -> np.ndarray:
+        span = self.score_max - self.score_min
+        scores = np.asarray(scores, dtype=float)
+        if span == 0:
+            return np.full_like(scores, 50.0)
+        return (scores - self.score_min) / span * 100.0
+
+    def to_dict(self) -> dict:
+        return {"score_min": self.score_min, "score_max": self.score_max}

@@ -1,0 +1,238 @@
+"""A scripted baseline (not the paper's method): push known boxes to their goals, explore frontiers otherwise.
+
+It uses only what a robot has: its LiDAR, its odometry, its own map and memories, and what neighbours told
+it (their poses and the box each works on). Coordination is through those intents: a robot claims the
+nearest known box that fewer than two others work on, and a second pusher takes the slot beside the first
+(two robots push a box about twice as fast as one). Without a box to push it drives to the nearest frontier
+of its own map (a free cell next to unknown ones), preferring frontiers away from the robots it hears of."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from zenfleet.actions import Action
+from zenfleet.config.schema import Config
+from zenfleet.robot_agent.brain import RobotBrains
+from zenfleet.world_server.frame import SensorFrame
+
+FRONT_DEG = 25.0
+AVOID_M = 0.28  # turn away when anything is this close ahead (ranges from the robot centre)
+HEADING_TOL_RAD = 0.3
+PUSH_ALIGN_RAD = 0.3
+MAX_PUSHERS = 2
+REPLAN_TICKS = 25
+STUCK_TICKS = 12
+GOAL_DEPTH_M = 0.25  # push until the box is believed this close to its zone centre
+FORGET_BOX_M = 0.8  # at this distance a box that should be visible but is not is forgotten
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+class BaselineController:
+    def __init__(self, cfg: Config, n_rows: int):
+        self.cfg = cfg
+        w = cfg.world
+        self.half_diag = w.box.size_m * math.sqrt(2) / 2
+        self.radius = w.robot.radius_m
+        self.target = np.full(n_rows, -1)
+        self.pushing = np.zeros(n_rows, dtype=bool)
+        self.explore_goal = np.full((n_rows, 2), np.nan)
+        self.replan_at = np.zeros(n_rows, dtype=np.int64)
+        self.backoff = np.zeros(n_rows, dtype=np.int64)
+        self.progress_pose = np.zeros((n_rows, 3))
+        self.progress_tick = np.zeros(n_rows, dtype=np.int64)
+        n_beams = w.lidar.n_beams
+        idx = np.arange(n_beams)
+        half = int(round(n_beams * FRONT_DEG / 360))
+        self._front = (idx <= half) | (idx >= n_beams - half)
+        self._left = (idx > half) & (idx <= n_beams // 4 + half)
+        self._right = (idx < n_beams - half) & (idx >= 3 * n_beams // 4 - half)
+
+    def reset(self) -> None:
+        self.target[:] = -1
+        self.pushing[:] = False
+        self.explore_goal[:] = np.nan
+        self.replan_at[:] = 0
+        self.backoff[:] = 0
+        self.progress_tick[:] = 0
+
+    def act(self, brains: RobotBrains, frame: SensorFrame, obs: np.ndarray, uniforms: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray]:
+        n = len(brains.ids)
+        actions = np.full(n, int(Action.STOP))
+        in_goal = brains.boxes.in_goal()
+        for r in range(n):
+            actions[r] = self._act_one(r, brains, frame.lidar_m[r], frame.box_visible[r], in_goal[r], uniforms[r])
+        return actions, self.target.copy()
+
+    # --- per robot -------------------------------------------------------------------------------------
+
+    def _act_one(self, r, brains, lidar, visible, in_goal, u) -> int:
+        tick = brains._tick
+        pose = brains.odom[r]
+        if self.backoff[r] > 0:
+            self.backoff[r] -= 1
+            return int(Action.REVERSE) if self.backoff[r] % 3 else int(Action.TURN_LEFT if u[1] < 0.5
+                                                                        else Action.TURN_RIGHT)
+        if self._stuck(r, pose, tick):
+            self.backoff[r] = 4
+            self.pushing[r] = False
+            self.explore_goal[r] = np.nan
+            return int(Action.REVERSE)
+        self._choose_target(r, brains, pose, visible, in_goal, tick)
+        if self.target[r] >= 0:
+            return self._push(r, brains, pose, lidar)
+        self.pushing[r] = False
+        return self._explore(r, brains, pose, lidar, tick, u)
+
+    def _stuck(self, r, pose, tick) -> bool:
+        """No progress (position or heading) for STUCK_TICKS while trying to move."""
+        moved = np.hypot(*(pose[:2] - self.progress_pose[r, :2])) > 0.05
+        turned = abs(_wrap(pose[2] - self.progress_pose[r, 2])) > 0.3
+        if moved or turned or tick == 0:
+            self.progress_pose[r] = pose
+            self.progress_tick[r] = tick
+            return False
+        return tick - self.progress_tick[r] > STUCK_TICKS
+
+    def _choose_target(self, r, brains, pose, visible, in_goal, tick) -> None:
+        boxes = brains.boxes
+        known = boxes.seen_tick[r] >= 0
+        k = self.target[r]
+        if k >= 0:
+            d = np.hypot(*(boxes.xy[r, k] - pose[:2]))
+            near_goal = np.hypot(*(boxes.xy[r, k] - boxes.goal_xy[k])) < GOAL_DEPTH_M
+            if not known[k] or near_goal:
+                if near_goal and self.pushing[r]:
+                    self.backoff[r] = 3  # leave the delivered box where it is
+                self._release(r)
+            elif d < FORGET_BOX_M and not visible[k] and abs(self._bearing(pose, boxes.xy[r, k])) < 0.6:
+                boxes.seen_tick[r, k] = -1  # it should be right ahead and is not: the belief is stale
+                self._release(r)
+        claims = self._claims(r, brains, tick)
+        k = self.target[r]
+        if k >= 0:
+            mine = np.hypot(*(boxes.xy[r, k] - pose[:2]))
+            closer = [j for j in claims[k] if np.hypot(*(boxes.xy[r, k] - brains.neighbours.pose[r, j, :2])) < mine]
+            if len(closer) >= MAX_PUSHERS:
+                self._release(r)
+        if self.target[r] < 0:
+            free = [k for k in np.flatnonzero(known & ~in_goal) if len(claims[k]) < MAX_PUSHERS]
+            if free:
+                dists = [np.hypot(*(boxes.xy[r, k] - pose[:2])) for k in free]
+                self.target[r] = free[int(np.argmin(dists))]
+                self.pushing[r] = False
+
+    def _release(self, r) -> None:
+        self.target[r] = -1
+        self.pushing[r] = False
+
+    def _claims(self, r, brains, tick) -> list[list[int]]:
+        nb = brains.neighbours
+        recent = nb.recent(tick, self.cfg.comm.neighbour_memory_ticks)[r]
+        recent[brains.ids[r]] = False
+        out: list[list[int]] = [[] for _ in range(brains.boxes.xy.shape[1])]
+        for j in np.flatnonzero(recent & (nb.intent[r] >= 0)):
+            out[int(nb.intent[r, j])].append(int(j))
+        return out
+
+    def _push(self, r, brains, pose, lidar) -> int:
+        k = self.target[r]
+        box = brains.boxes.xy[r, k]
+        goal = brains.boxes.goal_xy[k]
+        u = (goal - box) / max(np.hypot(*(goal - box)), 1e-6)
+        normal = np.array([-u[1], u[0]])
+        slot = self._slot(r, brains, k)
+        behind = box - u * (self.half_diag + self.radius + 0.06) + normal * slot
+        rel = pose[:2] - box
+        box_dist = np.hypot(*rel)
+        push_heading = math.atan2(u[1], u[0])
+        if self.pushing[r]:
+            bearing = self._bearing(pose, box)
+            lateral = float(np.dot(rel, normal)) - slot
+            if box_dist > self.half_diag + self.radius + 0.3 or abs(bearing) > 0.9 or abs(lateral) > 0.2 \
+                    or np.dot(rel, u) > 0:
+                self.pushing[r] = False  # contact lost or the box slid off: approach again
+            else:
+                err = _wrap(push_heading - pose[2])
+                if abs(err) > PUSH_ALIGN_RAD:
+                    return int(Action.TURN_LEFT if err > 0 else Action.TURN_RIGHT)
+                return int(Action.FORWARD)
+        if np.hypot(*(pose[:2] - behind)) < 0.12:
+            err = _wrap(push_heading - pose[2])
+            if abs(err) <= PUSH_ALIGN_RAD:
+                self.pushing[r] = True
+                return int(Action.FORWARD)
+            return int(Action.TURN_LEFT if err > 0 else Action.TURN_RIGHT)
+        waypoint = behind
+        if np.dot(rel, u) > -0.1 and box_dist < 1.0:
+            # On the goal side of the box: go round it on the side the robot is on.
+            side = 1.0 if np.dot(rel, normal) >= 0 else -1.0
+            waypoint = box + normal * side * (self.half_diag + self.radius + 0.25) - u * 0.2
+        return self._steer(pose, waypoint, lidar, ignore=(box, self.half_diag + 0.1))
+
+    def _slot(self, r, brains, k) -> float:
+        """Lateral offset behind the box: 0 alone, +-0.12 m (by robot id) when another robot pushes it too."""
+        others = [j for j in self._claims(r, brains, brains._tick)[k]]
+        if not others:
+            return 0.0
+        me = int(brains.ids[r])
+        return 0.12 if me < min(others) else -0.12
+
+    def _explore(self, r, brains, pose, lidar, tick, u) -> int:
+        goal = self.explore_goal[r]
+        reached = not np.isnan(goal[0]) and np.hypot(*(goal - pose[:2])) < 0.4
+        if np.isnan(goal[0]) or reached or tick >= self.replan_at[r]:
+            self.explore_goal[r] = self._frontier(r, brains, pose, tick, u)
+            self.replan_at[r] = tick + REPLAN_TICKS
+        return self._steer(pose, self.explore_goal[r], lidar)
+
+    def _frontier(self, r, brains, pose, tick, u) -> np.ndarray:
+        g = brains.grid
+        cls = brains.maps.classes()[r].reshape(g.ny, g.nx)
+        free = cls < 0
+        unknown = cls == 0
+        near_unknown = np.zeros_like(unknown)
+        near_unknown[1:, :] |= unknown[:-1, :]
+        near_unknown[:-1, :] |= unknown[1:, :]
+        near_unknown[:, 1:] |= unknown[:, :-1]
+        near_unknown[:, :-1] |= unknown[:, 1:]
+        rows, cols = np.nonzero(free & near_unknown)
+        half = self.cfg.world.arena.size_m / 2
+        if len(rows) == 0:  # nothing left to discover: wander to a random spot
+            return np.array([(u[2] * 2 - 1) * (half - 1), (u[3] * 2 - 1) * (half - 1)])
+        xs, ys = g.cell_centres()
+        cells = np.column_stack([xs[cols], ys[rows]])
+        score = np.hypot(*(cells - pose[:2]).T)
+        nb = brains.neighbours
+        recent = nb.recent(tick, self.cfg.comm.neighbour_memory_ticks)[r]
+        recent[brains.ids[r]] = False
+        for j in np.flatnonzero(recent):
+            score = score + 2.0 * np.exp(-np.hypot(*(cells - nb.pose[r, j, :2]).T) / 1.0)
+        return cells[int(np.argmin(score))]
+
+    # --- motion primitives -----------------------------------------------------------------------------
+
+    def _bearing(self, pose, xy) -> float:
+        return _wrap(math.atan2(xy[1] - pose[1], xy[0] - pose[0]) - pose[2])
+
+    def _steer(self, pose, waypoint, lidar, ignore=None) -> int:
+        """Turn towards the waypoint, drive when facing it; turn away from obstacles close ahead (except the
+        disc `ignore` = (centre, radius): the box being approached)."""
+        err = self._bearing(pose, waypoint)
+        front = lidar[self._front].min()
+        blocked = front < AVOID_M
+        if blocked and ignore is not None:
+            centre, radius = ignore
+            d = np.hypot(*(centre - pose[:2]))
+            blocked = not (abs(self._bearing(pose, centre)) < 0.6 and d < front + radius + 0.2)
+        if blocked and abs(err) < math.pi / 2:
+            return int(Action.TURN_LEFT if lidar[self._left].mean() >= lidar[self._right].mean()
+                       else Action.TURN_RIGHT)
+        if abs(err) > HEADING_TOL_RAD:
+            return int(Action.TURN_LEFT if err > 0 else Action.TURN_RIGHT)
+        return int(Action.FORWARD) if not blocked else int(Action.TURN_LEFT)

@@ -1,0 +1,91 @@
+"""Controllers map a robot's observation (and what its brain holds) to an action, one row per robot.
+
+Every controller sees the same `uniforms` (R, N_UNIFORMS): the robot's own random draws for the tick, taken
+from a per-robot stream, so a robot behaves the same in the twin and in its own process."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from zenfleet.actions import N_ACTIONS
+from zenfleet.config.schema import Config
+from zenfleet.policy.runtime import NumpyPolicy, sample_actions
+from zenfleet.robot_agent.baseline import BaselineController
+from zenfleet.robot_agent.brain import RobotBrains
+from zenfleet.robot_agent.wanderer import wander_actions
+from zenfleet.world_server.frame import SensorFrame
+
+N_UNIFORMS = 4
+CONTROLLER_STREAM = 0xC0
+
+
+class Controller(Protocol):
+    def reset(self) -> None: ...
+
+    def act(self, brains: RobotBrains, frame: SensorFrame, obs: np.ndarray, uniforms: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray]:
+        """(actions (R,), intents (R,): the box each robot works on, -1 for none)."""
+
+
+def robot_rng(seed: int, robot_id: int) -> np.random.Generator:
+    """Robot `robot_id`'s own random stream in run `seed` (independent of how robots are grouped)."""
+    return np.random.default_rng([seed, robot_id, CONTROLLER_STREAM])
+
+
+class WanderController:
+    def reset(self) -> None:
+        pass
+
+    def act(self, brains, frame, obs, uniforms):
+        return wander_actions(frame.lidar_m, uniforms), np.full(len(obs), -1)
+
+
+class RandomController:
+    def reset(self) -> None:
+        pass
+
+    def act(self, brains, frame, obs, uniforms):
+        return np.minimum((uniforms[:, 0] * N_ACTIONS).astype(np.int64), N_ACTIONS - 1), np.full(len(obs), -1)
+
+
+class NetworkController:
+    """The policy network through the numpy runtime, one robot at a time (as each robot process runs it),
+    so that the twin and the distributed fleet compute bit-identical logits."""
+
+    def __init__(self, policy: NumpyPolicy, greedy: bool):
+        self.policy = policy
+        self.greedy = greedy
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, brains, frame, obs, uniforms):
+        logits = np.concatenate([self.policy.logits(obs[r:r + 1]) for r in range(len(obs))])
+        actions = logits.argmax(axis=1) if self.greedy else sample_actions(logits, uniforms[:, 0])
+        return actions.astype(np.int64), np.full(len(obs), -1)
+
+
+def load_network(cfg: Config) -> NumpyPolicy:
+    """The configured checkpoint, or fresh weights of width policy.hidden seeded by the run seed."""
+    if cfg.policy.path:
+        return NumpyPolicy.load(cfg.policy.path)
+    from zenfleet.policy.checkpoint import PolicyMeta, torch_weights
+    from zenfleet.policy.network import init_policy
+
+    net = init_policy(cfg.policy.hidden, cfg.seed)
+    return NumpyPolicy(torch_weights(net), PolicyMeta(hidden=cfg.policy.hidden, training_seed=-1))
+
+
+def make_controller(cfg: Config, n_rows: int, policy: NumpyPolicy | None = None) -> Controller:
+    kind = cfg.policy.kind
+    if kind == "baseline":
+        return BaselineController(cfg, n_rows)
+    if kind == "wander":
+        return WanderController()
+    if kind == "random":
+        return RandomController()
+    if kind == "network":
+        return NetworkController(policy or load_network(cfg), greedy=cfg.policy.sampling == "greedy")
+    raise ValueError(f"unknown policy kind {kind!r}")
