@@ -25,6 +25,7 @@ test-all: test test-slow
 
 bench: $(STAMP)
 	$(BIN)/python bench/world_step.py
+	$(BIN)/python bench/episode_inprocess.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check zenfleet tests bench

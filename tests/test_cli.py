@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -20,7 +21,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 def zenfleet(*args: str, **kw) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "zenfleet", *args], capture_output=True, text=True, cwd=REPO,
-                          timeout=120, **kw)
+                          timeout=300, **kw)
 
 
 def test_help_lists_commands():
@@ -29,22 +30,26 @@ def test_help_lists_commands():
     assert zenfleet("frobnicate").returncode == 2
 
 
-def test_sim_runs_and_leaves_a_complete_run_folder(tmp_path):
-    out = zenfleet("sim", "--steps", "60", "--seed", "3", "--runs-dir", str(tmp_path), "--run-id", "r1", "--json",
+def test_sim_writes_the_run_folder_contract(tmp_path):
+    run = tmp_path / "r1"
+    out = zenfleet("sim", "--topology", "ring", "--seconds", "12", "--seed", "3", "--out", str(run), "--json",
                    "--set", "world.n_robots=4")
     assert out.returncode == 0, out.stderr
-    summary = json.loads(out.stdout)
-    assert summary["tick"] == 60 and summary["controller"] == "wander"
-    assert summary["mean_distance_m"] > 0.5  # the wanderer drives
-    run = tmp_path / "r1"
+    metrics = json.loads(out.stdout)
+    assert metrics["tick"] == 60 and metrics["topology"] == "ring" and metrics["controller"] == "baseline"
     manifest = json.loads((run / "manifest.json").read_text())
-    assert manifest["status"] == "completed" and manifest["seed"] == 3
-    cfg = load_config(run / "config.toml")
-    assert cfg.world.n_robots == 4 and cfg.seed == 3  # the resolved config, readable as a preset
+    assert manifest["status"] == "completed" and manifest["seed"] == 3 and manifest["run_id"] == "r1"
+    assert manifest["config"]["world"]["n_robots"] == 4 and "mujoco" in manifest["versions"]
+    assert load_config(run / "config.toml").world.n_robots == 4  # the resolved config, readable as a preset
+    saved = json.loads((run / "metrics.json").read_text())
+    for key in ("transport", "map_accuracy", "energy_j", "score", "messages"):
+        assert key in saved
+    assert saved["messages"]["sent"] == 60 * 4 * 2 and saved["ledger_ok"]
     events = [json.loads(line) for line in (run / "events.jsonl").read_text().splitlines()]
+    assert all("tick" in e and "kind" in e for e in events)
     assert events[0]["kind"] == "episode_started" and events[-1]["kind"] == "run_finished"
-    metrics = json.loads((run / "metrics.json").read_text())
-    assert metrics["tick"] == 60 and len(metrics["distance_m_per_robot"]) == 4
+    rows = list(csv.DictReader((run / "trajectory.csv").open()))
+    assert len(rows) == 60 * 4 and rows[0]["tick"] == "0" and {r["robot"] for r in rows} == {"0", "1", "2", "3"}
 
 
 def test_bad_config_fails_before_anything_starts(tmp_path):
@@ -56,16 +61,22 @@ def test_bad_config_fails_before_anything_starts(tmp_path):
     bad.write_text("[world]\nrobots = 3\n")
     out = zenfleet("sim", "--runs-dir", str(tmp_path / "runs"), "--config", str(bad))
     assert out.returncode == 2 and "'world.robots'" in out.stderr
+    out = zenfleet("sim", "--runs-dir", str(tmp_path / "runs"), "--policy", str(tmp_path / "nope.npz"))
+    assert out.returncode == 2 and "'policy.path'" in out.stderr
+    out = zenfleet("sim", "--runs-dir", str(tmp_path / "runs"), "--topology", "custom",
+                   "--set", f'topology.path="{tmp_path / "missing.npy"}"')
+    assert out.returncode == 2 and "'topology.path'" in out.stderr
+    assert not (tmp_path / "runs").exists()
 
 
 def test_same_seed_same_run(tmp_path):
-    a = zenfleet("sim", "--steps", "40", "--runs-dir", str(tmp_path), "--run-id", "a", "--json")
-    b = zenfleet("sim", "--steps", "40", "--runs-dir", str(tmp_path), "--run-id", "b", "--json")
-    da, db = json.loads(a.stdout), json.loads(b.stdout)
-    assert da["distance_m_per_robot"] == db["distance_m_per_robot"]
+    a = zenfleet("sim", "--seconds", "8", "--out", str(tmp_path / "a"), "--json")
+    b = zenfleet("sim", "--seconds", "8", "--out", str(tmp_path / "b"), "--json")
+    assert (tmp_path / "a" / "trajectory.csv").read_bytes() == (tmp_path / "b" / "trajectory.csv").read_bytes()
+    assert json.loads(a.stdout)["map_accuracy"] == json.loads(b.stdout)["map_accuracy"]
 
 
-def _wait_for(path: Path, proc: subprocess.Popen, timeout_s: float = 60) -> None:
+def _wait_for(path: Path, proc: subprocess.Popen, timeout_s: float = 120) -> None:
     deadline = time.monotonic() + timeout_s
     while not path.exists():
         assert proc.poll() is None, proc.communicate()
@@ -76,23 +87,24 @@ def _wait_for(path: Path, proc: subprocess.Popen, timeout_s: float = 60) -> None
 @pytest.mark.slow
 @pytest.mark.parametrize("sig,status", [(signal.SIGTERM, "interrupted"), (signal.SIGKILL, "running")])
 def test_a_killed_run_leaves_readable_records(tmp_path, sig, status):
+    run = tmp_path / "k"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "zenfleet", "sim", "--runs-dir", str(tmp_path), "--run-id", "k",
-         "--set", "world.episode_steps=100000", "--steps", "100000"],
+        [sys.executable, "-m", "zenfleet", "sim", "--out", str(run), "--seconds", "20000"],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
     )
     try:
-        _wait_for(tmp_path / "k" / "metrics.json", proc)  # the first metrics snapshot (tick 50)
+        _wait_for(run / "metrics.json", proc)  # the first metrics snapshot (tick 50)
         os.kill(proc.pid, sig)
-        proc.wait(timeout=30)
+        proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    run = tmp_path / "k"
     manifest = json.loads((run / "manifest.json").read_text())
     assert manifest["status"] == status
     assert json.loads((run / "metrics.json").read_text())["tick"] >= 50
     lines = (run / "events.jsonl").read_text().splitlines()
-    assert all(json.loads(line) for line in lines) and json.loads(lines[0])["kind"] == "episode_started"
+    assert all(json.loads(line)["tick"] >= 0 for line in lines) and json.loads(lines[0])["kind"] == "episode_started"
     assert tomllib.loads((run / "config.toml").read_text())["world"]["episode_steps"] == 100000
+    rows = (run / "trajectory.csv").read_text().splitlines()
+    assert len(rows) >= 1 + 50 * 10

@@ -40,8 +40,6 @@ def overrides_from_args(args: argparse.Namespace) -> list[str]:
             extra.append(f'policy.kind="{args.policy}"')
         else:
             extra += ['policy.kind="network"', f"policy.path={json.dumps(args.policy)}"]
-    if args.seconds is not None:
-        extra.append(f"world.episode_steps={max(1, round(args.seconds / 0.2))}")
     return extra
 
 
@@ -51,11 +49,9 @@ def main(argv: list[str] | None = None) -> int:
     args.overrides = list(args.overrides) + overrides_from_args(args)
     try:
         cfg = config_from_args(args)
-        if args.seconds is not None:  # the control step may have been overridden too
-            from zenfleet.config import load_config
-
-            steps = max(1, round(args.seconds / cfg.world.ctrl_dt_s))
-            cfg = load_config(args.config, [*args.overrides, f"world.episode_steps={steps}"])
+        if args.seconds is not None:  # in control steps of the configured length
+            args.overrides.append(f"world.episode_steps={max(1, round(args.seconds / cfg.world.ctrl_dt_s))}")
+            cfg = config_from_args(args)
         if cfg.policy.kind == "network" and cfg.policy.path and not Path(cfg.policy.path).is_file():
             raise ConfigError("policy.path", f"checkpoint not found: {cfg.policy.path}")
         from zenfleet.topologies import build_topology

@@ -79,7 +79,8 @@ def test_mh_with_m_modules_has_m_minus_1_bridges():
 
 def test_statistics_on_known_graphs():
     fc = graph_stats(topo("fc").adjacency)
-    assert fc["clustering"] == 1.0 and fc["mean_path_length"] == 1.0 and fc["algebraic_connectivity"] == pytest.approx(10)
+    assert fc["clustering"] == 1.0 and fc["mean_path_length"] == 1.0
+    assert fc["algebraic_connectivity"] == pytest.approx(10)
     r = graph_stats(topo("ring").adjacency)
     assert r["clustering"] == 0.0 and r["degrees"] == [2] * 10 and r["diameter"] == 5
     assert r["mean_path_length"] == pytest.approx(nx.average_shortest_path_length(nx.cycle_graph(10)))

@@ -247,13 +247,13 @@ def decode_control(payload: bytes) -> ControlMessage | Rejected:
         _only_keys(d, {"v", "t", "n", "c", "a"})
         seq = _int(d, "n", 0, 2**62)
         command = _field(d, "c", str)
-        if not _COMMAND.match(command):
+        if not _COMMAND.fullmatch(command):
             raise _Invalid("out_of_range", "command must be a lower-case word")
         args = _field(d, "a", dict)
         if len(args) > 16:
             raise _Invalid("shape", "at most 16 arguments")
         for key, value in args.items():
-            if not isinstance(key, str) or not _COMMAND.match(key):
+            if not isinstance(key, str) or not _COMMAND.fullmatch(key):
                 raise _Invalid("type", "argument names are lower-case words")
             _check_arg(value)
     except _Invalid as exc:
@@ -288,7 +288,9 @@ def _unpack(payload: bytes, max_bytes: int, kind: str) -> dict:
         raise _Invalid("malformed", type(exc).__name__) from None
     if not isinstance(d, dict):
         raise _Invalid("malformed", "not a map")
-    if d.get("v") != PROTOCOL_VERSION:
+    if not all(isinstance(k, str) for k in d):
+        raise _Invalid("type", "map keys must be strings")
+    if not _is_int(d.get("v")) or d.get("v") != PROTOCOL_VERSION:
         raise _Invalid("version", f"version {d.get('v')!r}, expected {PROTOCOL_VERSION}")
     if d.get("t") != kind:
         raise _Invalid("kind", f"kind {d.get('t')!r}, expected {kind!r}")

@@ -29,7 +29,6 @@ class ReceivePath:
         self.limits = limits
         self.energy_per_message_j = energy_per_message_j
         self.link_filter = link_filter
-        self.energy_j = np.zeros(ledger.n)
         self.rejected: list[Counter] = [Counter() for _ in range(ledger.n)]
 
     def sent(self, sender: int, receiver: int, n_bytes: int) -> None:
@@ -50,8 +49,13 @@ class ReceivePath:
             return None
         self.ledger.delivered[sender, receiver] += 1
         self.ledger.bytes_delivered[sender, receiver] += len(payload)
-        self.energy_j[receiver] += self.energy_per_message_j
         return result
+
+    @property
+    def energy_j(self) -> np.ndarray:
+        """(N,) energy each robot spent receiving: the per-message cost times its delivered count (counted,
+        not accumulated, so it is exact)."""
+        return self.ledger.received_by() * self.energy_per_message_j
 
     def rejected_totals(self) -> dict[str, int]:
         total: Counter = Counter()

@@ -49,9 +49,12 @@ def load_checkpoint(path: str | Path) -> tuple[dict[str, np.ndarray], PolicyMeta
             weights = {name: z[name] for name in layer_names()}
     except (OSError, KeyError, ValueError) as exc:
         raise ValueError(f"{path} is not a zenfleet policy checkpoint: {exc}") from None
-    if header.pop("format", None) != FORMAT:
+    if not isinstance(header, dict) or header.pop("format", None) != FORMAT:
         raise ValueError(f"{path}: unknown checkpoint format")
-    meta = PolicyMeta(**header)
+    try:
+        meta = PolicyMeta(**header)
+    except TypeError as exc:
+        raise ValueError(f"{path}: checkpoint metadata does not match this build: {exc}") from None
     if meta.obs_layout_version != OBS_LAYOUT_VERSION or meta.obs_dim != OBS_DIM:
         raise ValueError(f"{path}: trained for observation layout v{meta.obs_layout_version} ({meta.obs_dim} dims), "
                          f"this build uses v{OBS_LAYOUT_VERSION} ({OBS_DIM} dims)")

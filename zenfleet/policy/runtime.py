@@ -37,8 +37,13 @@ class NumpyPolicy:
 
 
 def sample_actions(logits: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
-    """Categorical samples from logits given one uniform [0, 1) per row (inverse CDF: reproducible)."""
+    """Categorical samples from logits given one uniform [0, 1) per row (inverse CDF: reproducible). The
+    sample is the first action whose cumulative probability exceeds u, so zero-probability actions never
+    come out."""
+    uniforms = np.asarray(uniforms)
+    if uniforms.shape != (len(logits),):
+        raise ValueError(f"need one uniform per row ({len(logits)}), got shape {uniforms.shape}")
     z = logits - logits.max(axis=-1, keepdims=True)
     p = np.exp(z.astype(np.float64))
     cdf = np.cumsum(p / p.sum(axis=-1, keepdims=True), axis=-1)
-    return np.minimum((cdf < uniforms[:, None]).sum(axis=-1), logits.shape[-1] - 1)
+    return np.minimum((cdf <= uniforms[:, None]).sum(axis=-1), logits.shape[-1] - 1)

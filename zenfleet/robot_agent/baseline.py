@@ -72,7 +72,7 @@ class BaselineController:
     # --- per robot -------------------------------------------------------------------------------------
 
     def _act_one(self, r, brains, lidar, visible, in_goal, u) -> int:
-        tick = brains._tick
+        tick = int(brains.tick[r])
         pose = brains.odom[r]
         if self.backoff[r] > 0:
             self.backoff[r] -= 1
@@ -177,7 +177,7 @@ class BaselineController:
 
     def _slot(self, r, brains, k) -> float:
         """Lateral offset behind the box: 0 alone, +-0.12 m (by robot id) when another robot pushes it too."""
-        others = [j for j in self._claims(r, brains, brains._tick)[k]]
+        others = self._claims(r, brains, int(brains.tick[r]))[k]
         if not others:
             return 0.0
         me = int(brains.ids[r])
@@ -193,7 +193,7 @@ class BaselineController:
 
     def _frontier(self, r, brains, pose, tick, u) -> np.ndarray:
         g = brains.grid
-        cls = brains.maps.classes()[r].reshape(g.ny, g.nx)
+        cls = brains.maps.classes(r).reshape(g.ny, g.nx)
         free = cls < 0
         unknown = cls == 0
         near_unknown = np.zeros_like(unknown)

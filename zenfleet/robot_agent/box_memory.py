@@ -22,18 +22,18 @@ class BoxMemory:
         self._zone_hi = bounds[:, [1, 3]]
         self.goal_xy = np.array([[z.x_m, z.y_m] for z in zones])
 
-    def reset(self) -> None:
-        self.xy[:] = 0.0
-        self.seen_tick[:] = -1
+    def reset(self, rows=slice(None)) -> None:
+        self.xy[rows] = 0.0
+        self.seen_tick[rows] = -1
 
     def observe(self, poses: np.ndarray, visible: np.ndarray, range_m: np.ndarray, bearing: np.ndarray,
-                tick: int) -> None:
-        """Own detections (rows, boxes) placed in the arena frame from each robot's odometry pose."""
+                tick: np.ndarray) -> None:
+        """Own detections (rows, boxes) placed in the arena frame from each robot's odometry pose; tick (R,)."""
         heading = poses[:, 2:3] + bearing
         x = poses[:, 0:1] + range_m * np.cos(heading)
         y = poses[:, 1:2] + range_m * np.sin(heading)
         self.xy[visible] = np.stack([x, y], axis=-1)[visible]
-        self.seen_tick[visible] = tick
+        self.seen_tick[:] = np.where(visible, np.asarray(tick).reshape(-1, 1), self.seen_tick)
 
     def hear(self, row: int, sightings: tuple[BoxSighting, ...], sent_tick: int) -> None:
         for s in sightings:

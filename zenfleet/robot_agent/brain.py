@@ -38,16 +38,17 @@ class RobotBrains:
         self.in_degree = np.ones(n_rows) if in_degree is None else np.asarray(in_degree, dtype=float)
         self.heard_now = np.zeros(n_rows, dtype=np.int64)
         self.odom = np.zeros((n_rows, 3))
-        self._frame: SensorFrame | None = None
-        self._tick = 0
+        self.frame: SensorFrame | None = None
+        self.tick = np.zeros(n_rows, dtype=np.int64)  # each row's tick (rows of different worlds differ)
 
-    def reset(self) -> None:
-        self.maps.reset()
-        self.neighbours.reset()
-        self.boxes.reset()
-        self.history[:] = -1
-        self.heard_now[:] = 0
-        self._frame = None
+    def reset(self, rows=slice(None)) -> None:
+        """Forget everything (of `rows` only, when given: one world of a batch)."""
+        self.maps.reset(rows)
+        self.neighbours.reset(rows)
+        self.boxes.reset(rows)
+        self.history[rows] = -1
+        self.heard_now[rows] = 0
+        self.tick[rows] = 0
 
     # --- one control step ------------------------------------------------------------------------------
 
@@ -57,19 +58,20 @@ class RobotBrains:
         self.boxes.hear(row, msg.boxes, msg.tick)
         self.heard_now[row] += 1
 
-    def sense(self, frame: SensorFrame, tick: int) -> None:
-        """This tick's readings of these robots (a frame whose arrays have one row per robot here)."""
-        self._frame = frame
-        self._tick = tick
+    def sense(self, frame: SensorFrame, tick) -> None:
+        """This tick's readings of these robots (a frame whose arrays have one row per robot here); `tick` is
+        one number, or one per row."""
+        self.frame = frame
+        self.tick = np.broadcast_to(np.asarray(tick, dtype=np.int64), (len(self.ids),)).copy()
         self.odom = np.asarray(frame.odom_pose, dtype=float)
         self.maps.integrate(self.odom, frame.lidar_m, self.cfg.world.lidar.max_range_m)
-        self.boxes.observe(self.odom, frame.box_visible, frame.box_range_m, frame.box_bearing_rad, tick)
+        self.boxes.observe(self.odom, frame.box_visible, frame.box_range_m, frame.box_bearing_rad, self.tick)
 
     def observation(self) -> np.ndarray:
         """(R, 81) float32, layout in zenfleet/robot_agent/observation.py."""
-        f, w, poses, tick = self._frame, self.cfg.world, self.odom, self._tick
+        f, w, poses, tick = self.frame, self.cfg.world, self.odom, self.tick
         n_rows = len(self.ids)
-        half, size = w.arena.size_m / 2, w.arena.size_m
+        half = w.arena.size_m / 2
         obs = np.zeros((n_rows, ob.OBS_DIM))
         s = ob.SLICES
         obs[:, s["lidar_sectors"]] = ob.lidar_sectors(f.lidar_m, w.lidar.max_range_m)
@@ -90,7 +92,7 @@ class RobotBrains:
         box_f, goal_f = self._box_features(tick)
         obs[:, s["target_box"]] = box_f
         obs[:, s["target_goal"]] = goal_f
-        obs[:, s["episode_clock"]] = min(tick / w.episode_steps, 1.0)
+        obs[:, s["episode_clock"]] = np.minimum(tick / w.episode_steps, 1.0)[:, None]
         return obs.astype(np.float32)
 
     def _neighbour_features(self, tick: int) -> np.ndarray:
@@ -102,7 +104,7 @@ class RobotBrains:
         order = np.argsort(dist, axis=1, kind="stable")[:, :2]
         rows = np.arange(len(self.ids))[:, None]
         d, b = dist[rows, order], bearing[rows, order]
-        age = (tick - self.neighbours.heard_tick[rows, order]) / memory
+        age = (tick[:, None] - self.neighbours.heard_tick[rows, order]) / memory
         present = np.isfinite(d)
         size = self.cfg.world.arena.size_m
         feats = np.stack([np.where(present, np.clip(d / size, 0, 1), 1.0), np.where(present, np.cos(b), 0.0),

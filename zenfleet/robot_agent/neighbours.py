@@ -16,10 +16,10 @@ class NeighbourTable:
         self.heard_tick = np.full((n_rows, n_robots), -1, dtype=np.int64)
         self.intent = np.full((n_rows, n_robots), -1, dtype=np.int64)
 
-    def reset(self) -> None:
-        self.pose[:] = 0.0
-        self.heard_tick[:] = -1
-        self.intent[:] = -1
+    def reset(self, rows=slice(None)) -> None:
+        self.pose[rows] = 0.0
+        self.heard_tick[rows] = -1
+        self.intent[rows] = -1
 
     def hear(self, row: int, msg: RobotMessage) -> None:
         if msg.tick >= self.heard_tick[row, msg.sender]:
@@ -27,6 +27,7 @@ class NeighbourTable:
             self.heard_tick[row, msg.sender] = msg.tick
             self.intent[row, msg.sender] = msg.intent
 
-    def recent(self, tick: int, memory_ticks: int) -> np.ndarray:
-        """(R, N) bool: heard from within the last `memory_ticks` ticks."""
+    def recent(self, tick, memory_ticks: int) -> np.ndarray:
+        """(R, N) bool: heard from within the last `memory_ticks` ticks (tick: scalar or one per row)."""
+        tick = np.asarray(tick).reshape(-1, 1) if np.ndim(tick) else tick
         return (self.heard_tick >= 0) & (tick - self.heard_tick <= memory_ticks)

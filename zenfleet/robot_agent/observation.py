@@ -3,25 +3,24 @@
 Built only from the robot's own sensors, its own map and memories, and the messages it received: a robot
 knows the others only through communication (and whatever its LiDAR happens to hit).
 
-| name            | slice   | size | units / source                                  | normalisation                     |
-| --------------- | ------- | ---- | ----------------------------------------------- | --------------------------------- |
-| lidar_sectors   | 0:24    | 24   | m, min range per 15 deg sector, sector 0 ahead,  | / max_range -> [0, 1]             |
-|                 |         |      | counter-clockwise                               |                                   |
-| odom_xy         | 24:26   | 2    | m, odometry position estimate                   | / (arena/2), clipped [-1, 1]      |
-| odom_heading    | 26:28   | 2    | cos, sin of odometry yaw                        | [-1, 1]                           |
-| odom_motion     | 28:30   | 2    | ds (m), dyaw (rad) over the last step           | / (speed*dt), clipped [-1, 1]     |
-| imu             | 30:32   | 2    | gyro rad/s; forward acceleration m/s^2          | / turn rate; / 5; clipped [-1, 1] |
-| action_history  | 32:47   | 15   | last 3 actions, one-hot, most recent first      | {0, 1}                            |
-| neighbours_heard| 47:48   | 1    | in-neighbours heard this tick                   | / in-degree -> [0, 1]             |
-| neighbours_near | 48:56   | 8    | 2 nearest recently heard: range, cos, sin of     | range / arena, age / memory;      |
-|                 |         |      | bearing, age in ticks (absent: 1, 0, 0, 1)      | [0, 1] and [-1, 1]                |
-| map_patch       | 56:72   | 16   | own map at a 4 x 4 grid, 0.4 m apart, centred   | tanh(L/2): -1 free, 0 unknown,    |
-|                 |         |      | on the robot, robot-aligned                     | +1 occupied                       |
-| target_box      | 72:77   | 5    | nearest known undelivered box: known, range,    | range / arena, age / 50;          |
-|                 |         |      | cos, sin of bearing, age (absent: 0, 1, 0, 0, 1)| [0, 1] and [-1, 1]                |
-| target_goal     | 77:80   | 3    | that box's goal seen from the box: cos, sin     | relative to the robot heading;    |
-|                 |         |      | of direction, distance (absent: 0, 0, 1)        | distance / arena                  |
-| episode_clock   | 80:81   | 1    | ticks since reset                               | / episode_steps -> [0, 1]         |
+| name             | slice | what (units)                                        | normalisation              |
+| ---------------- | ----- | --------------------------------------------------- | -------------------------- |
+| lidar_sectors    | 0:24  | min range per 15 deg sector, sector 0 ahead, CCW (m) | / max_range: [0, 1]        |
+| odom_xy          | 24:26 | odometry position estimate (m)                      | / (arena/2), clip [-1, 1]  |
+| odom_heading     | 26:28 | cos, sin of the odometry yaw                        | [-1, 1]                    |
+| odom_motion      | 28:30 | ds (m), dyaw (rad) over the last step               | / (speed*dt), clip [-1, 1] |
+| imu              | 30:32 | gyro (rad/s), forward acceleration (m/s^2)          | / turn rate, / 5; clip     |
+| action_history   | 32:47 | last 3 actions one-hot, most recent first           | {0, 1}                     |
+| neighbours_heard | 47:48 | in-neighbours heard this tick                       | / in-degree: [0, 1]        |
+| neighbours_near  | 48:56 | 2 nearest recently heard: range, cos, sin bearing,  | range / arena, age /       |
+|                  |       | age in ticks; absent: (1, 0, 0, 1)                  | memory: [0, 1], [-1, 1]    |
+| map_patch        | 56:72 | own map on a robot-aligned 4 x 4 grid, 0.4 m apart  | tanh(L/2): -1 free,        |
+|                  |       |                                                     | 0 unknown, +1 occupied     |
+| target_box       | 72:77 | nearest known undelivered box: known, range, cos,   | range / arena, age / 50:   |
+|                  |       | sin bearing, age; absent: (0, 1, 0, 0, 1)           | [0, 1], [-1, 1]            |
+| target_goal      | 77:80 | its goal seen from the box: cos, sin of direction   | distance / arena: [0, 1]   |
+|                  |       | (relative to the heading), distance; absent: 0,0,1  |                            |
+| episode_clock    | 80:81 | ticks since reset                                   | / episode_steps: [0, 1]    |
 """
 
 from __future__ import annotations

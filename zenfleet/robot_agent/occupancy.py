@@ -11,6 +11,7 @@ from zenfleet.config.schema import MappingConfig
 from zenfleet.grid import GridSpec
 
 Q_MAX = 127  # quantised log-odds on the wire: int8 in [-127, 127] for [-l_max, l_max]
+ROW_CHUNK = 8  # robots integrated together: larger chunks fall out of cache (160 rows cost 2x per row)
 
 
 class OccupancyMaps:
@@ -24,9 +25,9 @@ class OccupancyMaps:
         self.sent_q = np.zeros((n_rows, self.n_cells), dtype=np.int8)
         self._patterns: dict[tuple[int, float], _RayPattern] = {}
 
-    def reset(self) -> None:
-        self.logodds[:] = 0.0
-        self.sent_q[:] = 0
+    def reset(self, rows=slice(None)) -> None:
+        self.logodds[rows] = 0.0
+        self.sent_q[rows] = 0
 
     # --- building from scans ---------------------------------------------------------------------------
 
@@ -36,8 +37,14 @@ class OccupancyMaps:
         Free space: each beam is sampled every cell_m out to half a cell short of its return (or to max
         range without one), and the cells sampled get l_free. Near the robot the beams crowd together, so
         a fixed pattern keeps only as many beams per ring of radius r as cover it at 1.5 samples per cell
-        (bench: 2.1 vs 2.9 ms for 10 robots, the free cells within 0.5 %). The cell of each return gets
-        l_occ instead. Each cell changes at most once per scan."""
+        (bench: 2.1 vs 2.9 ms for 10 robots, the free cells within 0.5 %). The cell of each return (a
+        quarter cell beyond it) gets l_occ instead. Each cell changes at most once per scan. Rows go in chunks that stay
+        in cache (the arithmetic is per row, so chunking changes no bits)."""
+        for start in range(0, len(poses), ROW_CHUNK):
+            rows = slice(start, start + ROW_CHUNK)
+            self._integrate_rows(rows, poses[rows], ranges_m[rows], max_range_m)
+
+    def _integrate_rows(self, rows: slice, poses: np.ndarray, ranges_m: np.ndarray, max_range_m: float) -> None:
         cfg, g = self.cfg, self.grid
         n_rows, n_beams = ranges_m.shape
         pattern = self._pattern(n_beams, max_range_m)
@@ -56,11 +63,14 @@ class OccupancyMaps:
         delta.reshape(-1)[free] = cfg.l_free
         angles = poses[:, 2:3] + np.arange(n_beams) * (2 * np.pi / n_beams)
         hit = ranges_m < max_range_m
-        rows = np.broadcast_to(np.arange(n_rows)[:, None], hit.shape)[hit]
-        hx = poses[:, 0:1] + ranges_m * np.cos(angles)
-        hy = poses[:, 1:2] + ranges_m * np.sin(angles)
-        delta.reshape(-1)[self._flat(rows, hx[hit], hy[hit])] = cfg.l_occ
-        np.clip(self.logodds + delta, -cfg.l_max, cfg.l_max, out=self.logodds)
+        hit_rows = np.broadcast_to(np.arange(n_rows)[:, None], hit.shape)[hit]
+        # A return lies on a surface, often a cell edge (walls are): mark the cell a quarter cell beyond it,
+        # inside the object, not whichever side rounding picks.
+        reach = ranges_m + g.cell_m / 4
+        hx = poses[:, 0:1] + reach * np.cos(angles)
+        hy = poses[:, 1:2] + reach * np.sin(angles)
+        delta.reshape(-1)[self._flat(hit_rows, hx[hit], hy[hit])] = cfg.l_occ
+        np.clip(self.logodds[rows] + delta, -cfg.l_max, cfg.l_max, out=self.logodds[rows])
 
     def _pattern(self, n_beams: int, max_range_m: float) -> _RayPattern:
         key = (n_beams, max_range_m)
@@ -77,10 +87,11 @@ class OccupancyMaps:
 
     # --- reading ---------------------------------------------------------------------------------------
 
-    def classes(self) -> np.ndarray:
-        """(R, cells) int8: +1 occupied, -1 free, 0 unknown."""
+    def classes(self, rows=slice(None)) -> np.ndarray:
+        """(R, cells) int8 (or (cells,) for one row): +1 occupied, -1 free, 0 unknown."""
         th = self.cfg.class_threshold
-        return (self.logodds > th).astype(np.int8) - (self.logodds < -th).astype(np.int8)
+        L = self.logodds[rows]
+        return (L > th).astype(np.int8) - (L < -th).astype(np.int8)
 
     def sample(self, rows: np.ndarray, xy: np.ndarray) -> np.ndarray:
         """tanh(L / 2) in (-1, 1) at points xy (R, P, 2) for robot rows (R,): -1 free, 0 unknown, +1 occupied.
@@ -114,10 +125,10 @@ class OccupancyMaps:
         """Adopt a neighbour's value wherever it is more confident than this robot's own (|L| larger). No
         summing, so what a robot hears back from its neighbours never inflates its own belief. Returns the
         number of cells adopted."""
-        received = values_q.astype(np.float32) * (self.cfg.l_max / Q_MAX)
-        own = self.logodds[row, cells]
-        adopt = np.abs(received) > np.abs(own)
-        self.logodds[row, cells[adopt]] = received[adopt]
+        own_q = np.rint(self.logodds[row, cells] * (Q_MAX / self.cfg.l_max)).astype(np.int16)
+        # Compared as sent (quantised): an echo of this robot's own value is never "more confident".
+        adopt = np.abs(values_q.astype(np.int16)) > np.abs(own_q)
+        self.logodds[row, cells[adopt]] = values_q[adopt].astype(np.float32) * (self.cfg.l_max / Q_MAX)
         return int(adopt.sum())
 
 

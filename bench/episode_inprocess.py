@@ -1,0 +1,84 @@
+"""In-process twin speed: a 10-robot 1500-step episode with the baseline and with an H=128 network, batched
+env steps/s (B = 16, H = 128, inference included), and the baseline's delivery rate over seeds.
+
+Prints one JSON object. Usage: python bench/episode_inprocess.py [--seeds 5] [--batch-steps 60]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from zenfleet.config import load_config  # noqa: E402
+from zenfleet.policy.checkpoint import PolicyMeta, torch_weights  # noqa: E402
+from zenfleet.policy.network import init_policy  # noqa: E402
+from zenfleet.policy.runtime import NumpyPolicy, sample_actions  # noqa: E402
+from zenfleet.twin.fleet_batch import FleetBatch  # noqa: E402
+from zenfleet.twin.runner import run_episode  # noqa: E402
+
+EPISODE_STEPS = 1500
+
+
+def episode(kind: str, seed: int, *extra: str) -> dict:
+    """One full episode; the wall time is scaled to 1500 steps if all boxes were delivered earlier."""
+    cfg = load_config(None, [f"policy.kind={kind}", f"seed={seed}", *extra])
+    m = run_episode(cfg)
+    return {"ticks": m["tick"], "wall_s": m["wall_time_s"], "episode_s": m["wall_time_s"] * EPISODE_STEPS / m["tick"],
+            "transport": m["transport"], "map_accuracy": m["map_accuracy"], "world_ms_per_tick": m["world_ms_per_tick"],
+            "controller_ms_per_tick": m["controller_ms_per_tick"]}
+
+
+def batched_steps_per_s(n_envs: int, hidden: int, steps: int, n_threads: int, *extra: str) -> float:
+    cfg = load_config(None, [f"policy.hidden={hidden}", *extra])
+    batch = FleetBatch(cfg, n_envs=n_envs, n_threads=n_threads)
+    policy = NumpyPolicy(torch_weights(init_policy(hidden, 0)), PolicyMeta(hidden=hidden))
+    obs = batch.reset(list(range(n_envs)))
+    rng = np.random.default_rng(0)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        logits = policy.logits(obs.reshape(-1, obs.shape[-1]))
+        actions = sample_actions(logits, rng.random(len(logits))).reshape(n_envs, -1)
+        obs = batch.step(actions).obs
+    return n_envs * steps / (time.perf_counter() - t0)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--seeds", type=int, default=5, help="baseline episodes for the delivery rate")
+    parser.add_argument("--batch-steps", type=int, default=60)
+    args = parser.parse_args()
+    runs = [episode("baseline", s) for s in range(args.seeds)]
+    h128 = episode("network", 0, "policy.hidden=128")
+    batched = batched_steps_per_s(16, 128, args.batch_steps, 2)
+    batched_10ms = batched_steps_per_s(16, 128, args.batch_steps, 2, "world.sim_dt_s=0.01")
+    delivered = [r["transport"] for r in runs]
+    result = {
+        "machine": f"{platform.machine()}, {os.cpu_count()} cpus",
+        "episode_s_baseline": round(float(np.median([r["episode_s"] for r in runs])), 3),
+        "episode_s_baseline_per_seed": [round(r["episode_s"], 3) for r in runs],
+        "episode_s_h128": round(h128["episode_s"], 3),
+        "target_episode_s": 12.0,
+        "batched_env_steps_per_s": round(batched, 1),
+        "batched_env_steps_per_s_sim_dt_10ms": round(batched_10ms, 1),
+        "target_batched_env_steps_per_s": 1000,
+        "baseline_boxes_delivered_per_seed": delivered,
+        "baseline_seeds_delivering_at_least_one": f"{sum(d >= 1 for d in delivered)}/{len(delivered)}",
+        "baseline_mean_boxes": round(float(np.mean(delivered)), 2),
+        "baseline_map_accuracy_pct": [round(r["map_accuracy"], 2) for r in runs],
+        "h128_world_ms_per_tick": h128["world_ms_per_tick"],
+        "h128_controller_ms_per_tick": h128["controller_ms_per_tick"],
+        "baseline_controller_ms_per_tick": round(float(np.median([r["controller_ms_per_tick"] for r in runs])), 3),
+    }
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,200 @@
+"""FleetBatch: B in-process fleets stepped together (the twin's engine, and the trainer's batched env).
+
+Physics runs on MuJoCo's batch thread pool; the B*N robot brains are one vectorised RobotBrains (row
+b*N + i is robot i of fleet b); each fleet has its own local transport, receive path, ledger and energy.
+Fleet b of a batch is bit-identical to a lone fleet with the same seed. Finished fleets are not reset
+automatically: the caller resets them (`reset(seeds, ids=...)`), as CleanRL-style loops do."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from zenfleet.comm.ledger import MessageLedger
+from zenfleet.comm.local import LocalTransport
+from zenfleet.comm.messages import MessageLimits, encode_robot_message
+from zenfleet.comm.receive import LinkFilter, ReceivePath, deliver_all
+from zenfleet.config.schema import Config
+from zenfleet.grid import arena_grid
+from zenfleet.metrics import composite_score, map_accuracy, union_classes
+from zenfleet.robot_agent.brain import RobotBrains
+from zenfleet.robot_agent.observation import OBS_DIM
+from zenfleet.topologies import build_topology, graph_stats
+from zenfleet.world_server.frame import SensorFrame
+from zenfleet.world_server.world_batch import WorldBatch
+
+STOP = 3
+
+
+@dataclass(frozen=True)
+class FleetStep:
+    obs: np.ndarray  # (B, N, 81) float32
+    reward: np.ndarray  # (B,) team reward: the change of the composite score
+    terminated: np.ndarray  # (B,) every box delivered
+    truncated: np.ndarray  # (B,) step limit
+    events: list[list[dict]]  # per fleet: task events of this step
+
+
+class FleetBatch:
+    def __init__(self, cfg: Config, n_envs: int = 1, n_threads: int = 1,
+                 link_filters: Callable[[int], LinkFilter] | None = None):
+        """`link_filters(b)` gives fleet b's fault hook (default: deliver everything)."""
+        self.cfg = cfg
+        self.n_envs = n_envs
+        self.n = n = cfg.world.n_robots
+        self.world = WorldBatch(cfg.world, n_envs, n_threads)
+        self.topology = build_topology(cfg.topology, n)
+        self.grid = arena_grid(cfg.world)
+        self.limits = MessageLimits(cfg.comm.budget_bytes, self.grid.nx * self.grid.ny, n, self.world.n_boxes)
+        self._link_filters = link_filters or (lambda b: deliver_all)
+        self.alive = np.ones((n_envs, n), dtype=bool)
+        self.adjacency = np.repeat(self.topology.adjacency[None], n_envs, axis=0)
+        self.brains = RobotBrains(cfg, np.tile(np.arange(n), n_envs), np.tile(self.topology.adjacency.sum(1), n_envs))
+        self.obs = np.zeros((n_envs, n, OBS_DIM), dtype=np.float32)
+        self.frame: SensorFrame | None = None  # (B*N, ...) rows, what controllers read
+        self.events: list[list[dict]] = [[] for _ in range(n_envs)]
+        self.seeds = np.zeros(n_envs, dtype=np.int64)
+        self.ledgers = [MessageLedger(n) for _ in range(n_envs)]
+        self.paths: list[ReceivePath] = []
+        self.transports: list[LocalTransport] = []
+        for b in range(n_envs):
+            self._new_comm(b)
+        self._score = np.zeros(n_envs)
+
+    def _new_comm(self, b: int) -> None:
+        self.ledgers[b] = MessageLedger(self.n)
+        path = ReceivePath(self.ledgers[b], self.limits, self.cfg.comm.energy_per_message_j, self._link_filters(b))
+        transport = LocalTransport(path, self.adjacency[b])
+        if b < len(self.paths):
+            self.paths[b], self.transports[b] = path, transport
+        else:
+            self.paths.append(path)
+            self.transports.append(transport)
+
+    def rows(self, b: int) -> slice:
+        return slice(b * self.n, (b + 1) * self.n)
+
+    # --- episodes --------------------------------------------------------------------------------------
+
+    def reset(self, seeds: Sequence[int], ids: Sequence[int] | None = None,
+              dropped: Sequence[Sequence[int]] | None = None, robot_poses=None, box_poses=None) -> np.ndarray:
+        """Reset fleets `ids` (default all) with one seed each; optional per fleet: pre-run dropout (robot
+        ids), and robot / box poses instead of the seeded layout (for scripted scenarios)."""
+        ids = list(range(self.n_envs)) if ids is None else [int(b) for b in ids]
+        frame = self.world.reset(seeds, ids, robot_poses=robot_poses, box_poses=box_poses)
+        for j, b in enumerate(ids):
+            self.seeds[b] = seeds[j]
+            self.alive[b] = True
+            self.adjacency[b] = self.topology.adjacency
+            self.events[b] = []
+            self._new_comm(b)
+            self.brains.reset(self.rows(b))
+            self.brains.in_degree[self.rows(b)] = self.adjacency[b].sum(axis=1)
+            if dropped is not None and len(dropped[j]):
+                self.drop(b, dropped[j])
+        self._sense(frame)
+        for b in ids:
+            self._score[b] = self._current_score(b)
+        return self.obs
+
+    def step(self, actions: np.ndarray, intents: np.ndarray | None = None) -> FleetStep:
+        """One control step of every fleet: (B, N) actions (dropped robots' entries ignored), optional intents."""
+        acts = np.where(self.alive, np.asarray(actions, dtype=np.int64).reshape(self.n_envs, self.n), STOP)
+        intents = np.full((self.n_envs, self.n), -1) if intents is None else np.asarray(intents).reshape(acts.shape)
+        ticks = self.world.tick.copy()
+        dt = self.cfg.world.ctrl_dt_s
+        self.brains.remember_action(acts.reshape(-1))
+        for b in range(self.n_envs):
+            base = b * self.n
+            for i in np.flatnonzero(self.alive[b]):
+                msg = self.brains.compose(base + int(i), int(ticks[b]), float(ticks[b]) * dt, int(intents[b, i]))
+                self.transports[b].publish(int(i), encode_robot_message(msg))
+        result = self.world.step(acts)
+        for b in range(self.n_envs):
+            self.events[b].extend(result.events[b])
+            inbox = self.transports[b].deliver(int(self.world.tick[b]), self.alive[b])
+            base = b * self.n
+            for i in np.flatnonzero(self.alive[b]):
+                for msg in inbox[i]:
+                    self.brains.hear(base + int(i), msg)
+        self._sense(result.sensors)
+        reward = np.zeros(self.n_envs)
+        for b in range(self.n_envs):
+            score = self._current_score(b)
+            reward[b] = score - self._score[b]
+            self._score[b] = score
+        return FleetStep(self.obs, reward, result.terminated.copy(), result.truncated.copy(), result.events)
+
+    def _sense(self, frame: SensorFrame) -> None:
+        flat = SensorFrame(np.repeat(frame.tick, self.n), np.repeat(frame.time_s, self.n),
+                           *(getattr(frame, k).reshape(self.n_envs * self.n, *getattr(frame, k).shape[2:])
+                             for k in SensorFrame.ARRAYS))
+        self.frame = flat
+        self.brains.sense(flat, flat.tick)
+        self.obs = self.brains.observation().reshape(self.n_envs, self.n, OBS_DIM)
+
+    def drop(self, b: int, ids) -> None:
+        """Robots `ids` of fleet b drop out now: no actions, no messages; topology rebuilt per dropout_mode."""
+        ids = [int(i) for i in ids]
+        self.alive[b, ids] = False
+        self.adjacency[b] = self.topology.after_dropout(self.alive[b], self.cfg.topology.dropout_mode)
+        self.transports[b].set_adjacency(self.adjacency[b])
+        self.brains.in_degree[self.rows(b)] = self.adjacency[b].sum(axis=1)
+        self.events[b].append({"kind": "dropout", "tick": max(int(self.world.tick[b]), 0), "robots": ids,
+                               "mode": self.cfg.topology.dropout_mode})
+
+    def states(self) -> np.ndarray:
+        """(B, N*81 + N*N) critic inputs: observations (zeros for dropped robots) and the adjacency."""
+        obs = np.where(self.alive[..., None], self.obs, 0.0).reshape(self.n_envs, -1)
+        return np.concatenate([obs, self.adjacency.reshape(self.n_envs, -1)], axis=1).astype(np.float32)
+
+    # --- metrics ---------------------------------------------------------------------------------------
+
+    def map_accuracy(self, b: int) -> np.ndarray:
+        """(N,) each robot's map accuracy in [0, 1]."""
+        return map_accuracy(self.brains.maps.classes(self.rows(b)), self.world.ground_truth_map)
+
+    def _current_score(self, b: int) -> float:
+        alive = self.alive[b]
+        acc = self.map_accuracy(b)[alive].mean() * 100 if alive.any() else 0.0
+        return composite_score(float(self.world.delivered()[b].sum()), acc, float(self.paths[b].energy_j.sum()),
+                               self.cfg.score)
+
+    def metrics(self, b: int = 0) -> dict:
+        alive = self.alive[b]
+        acc = self.map_accuracy(b)
+        logodds = self.brains.maps.logodds[self.rows(b)][alive]
+        union = map_accuracy(union_classes(logodds, self.cfg.mapping)[None], self.world.ground_truth_map)[0]
+        delivered = self.world.delivered()[b]
+        transport = int(delivered.sum())
+        fleet_pct = float(acc[alive].mean() * 100) if alive.any() else 0.0
+        path = self.paths[b]
+        energy = float(path.energy_j.sum())
+        totals = self.ledgers[b].totals()
+        return {
+            "tick": int(self.world.tick[b]),
+            "sim_time_s": float(self.world.tick[b]) * self.cfg.world.ctrl_dt_s,
+            "seed": int(self.seeds[b]),
+            "topology": self.topology.name,
+            "transport": transport,
+            "delivered_boxes": [c for c, d in zip(self.world.box_colours, delivered, strict=True) if d],
+            "map_accuracy": fleet_pct,
+            "map_accuracy_union": float(union * 100),
+            "map_accuracy_per_robot": [round(float(a) * 100, 3) for a in acc],
+            "energy_j": energy,
+            "energy_j_per_robot": [round(float(e), 4) for e in path.energy_j],
+            "score": composite_score(transport, fleet_pct, energy, self.cfg.score),
+            "score_weights": {"w_trans": self.cfg.score.w_trans, "w_map": self.cfg.score.w_map,
+                              "w_energy": self.cfg.score.w_energy},
+            "messages": {"sent": totals["sent"], "delivered": totals["delivered"],
+                         "dropped": totals["dropped_fault"] + totals["dropped_invalid"],
+                         "dropped_fault": totals["dropped_fault"], "dropped_invalid": totals["dropped_invalid"],
+                         "bytes_sent": totals["bytes_sent"], "bytes_delivered": totals["bytes_delivered"],
+                         "rejected": path.rejected_totals()},
+            "ledger_ok": self.ledgers[b].check(),
+            "alive": [int(i) for i in np.flatnonzero(alive)],
+            "graph": {k: v for k, v in graph_stats(self.adjacency[b], np.flatnonzero(alive)).items()
+                      if k != "degrees"},
+        }
