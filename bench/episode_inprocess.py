@@ -56,6 +56,7 @@ def main() -> int:
     args = parser.parse_args()
     runs = [episode("baseline", s) for s in range(args.seeds)]
     h128 = episode("network", 0, "policy.hidden=128")
+    h128_10ms = episode("network", 0, "policy.hidden=128", "world.sim_dt_s=0.01")
     batched = batched_steps_per_s(16, 128, args.batch_steps, 2)
     batched_10ms = batched_steps_per_s(16, 128, args.batch_steps, 2, "world.sim_dt_s=0.01")
     delivered = [r["transport"] for r in runs]
@@ -64,6 +65,7 @@ def main() -> int:
         "episode_s_baseline": round(float(np.median([r["episode_s"] for r in runs])), 3),
         "episode_s_baseline_per_seed": [round(r["episode_s"], 3) for r in runs],
         "episode_s_h128": round(h128["episode_s"], 3),
+        "episode_s_h128_sim_dt_10ms": round(h128_10ms["episode_s"], 3),
         "target_episode_s": 12.0,
         "batched_env_steps_per_s": round(batched, 1),
         "batched_env_steps_per_s_sim_dt_10ms": round(batched_10ms, 1),
