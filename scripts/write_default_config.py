@@ -26,6 +26,7 @@ COMMENTS = {
     "[comm]": "One message per robot per control step to its neighbours, within the byte budget.",
     "[mapping]": "Each robot's log-odds occupancy map, and what of it is worth sending.",
     "[policy]": "baseline | wander | random | network (path: a checkpoint; empty: fresh weights of `hidden`).",
+    "[fleet]": "zenfleet run: lockstep (deterministic) or realtime (paced at rtf); timeouts of the protocol.",
     "[score]": "score = transport * w_trans + map_accuracy_pct * w_map - energy_j * w_energy (paper 4.8).",
 }
 

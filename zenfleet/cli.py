@@ -8,8 +8,12 @@ import sys
 
 # name -> (module, one-line description). Modules are imported only when their command runs.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "sim": ("zenfleet.sim", "run the world in one process with a scripted controller"),
+    "run": ("zenfleet.fleet.launcher", "the distributed fleet: router, world and one process per robot"),
+    "sim": ("zenfleet.sim", "one in-process episode (the twin: same world, brains and comm, no Zenoh)"),
     "config": ("zenfleet.config.cli", "print the resolved configuration, or the error in it"),
+    "router": ("zenfleet.comm.router", "a Zenoh router process (started by run, or by hand across hosts)"),
+    "world": ("zenfleet.world_server.server", "the world server process"),
+    "robot": ("zenfleet.robot_agent.process", "one robot process"),
 }
 
 
@@ -37,6 +41,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"zenfleet: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
         return 2
     module = importlib.import_module(COMMANDS[name][0])
+    profile_dir = os.environ.get("ZENFLEET_PROFILE")
+    if profile_dir:  # developer aid: every process of a run leaves a cProfile dump
+        import cProfile
+
+        profiler = cProfile.Profile()
+        try:
+            return int(profiler.runcall(module.main, rest) or 0)
+        finally:
+            os.makedirs(profile_dir, exist_ok=True)
+            profiler.dump_stats(os.path.join(profile_dir, f"{name}-{os.getpid()}.prof"))
     return int(module.main(rest) or 0)
 
 

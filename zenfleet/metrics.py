@@ -54,3 +54,44 @@ class Normalisation:
 
     def to_dict(self) -> dict:
         return {"score_min": self.score_min, "score_max": self.score_max}
+
+
+def fleet_metrics(cfg, *, tick: int, seed: int, topology: str, box_colours, delivered: np.ndarray,
+                  logodds: np.ndarray, ground_truth: np.ndarray, ledger, rejected: dict, alive: np.ndarray,
+                  adjacency: np.ndarray) -> dict:
+    """The metrics of one fleet run (metrics.json), computed the same way by the twin and the world server
+    from the robots' maps (N, cells) and the message ledger."""
+    from zenfleet.topologies import graph_stats
+
+    alive = np.asarray(alive, dtype=bool)
+    classes = (logodds > cfg.mapping.class_threshold).astype(np.int8) - (logodds < -cfg.mapping.class_threshold)
+    acc = map_accuracy(classes, ground_truth)
+    union = map_accuracy(union_classes(logodds[alive], cfg.mapping)[None], ground_truth)[0] if alive.any() else 0.0
+    transport = int(np.sum(delivered))
+    fleet_pct = float(acc[alive].mean() * 100) if alive.any() else 0.0
+    energy_per_robot = ledger.received_by() * cfg.comm.energy_per_message_j
+    energy = float(ledger.delivered.sum() * cfg.comm.energy_per_message_j)
+    totals = ledger.totals()
+    return {
+        "tick": int(tick),
+        "sim_time_s": float(tick) * cfg.world.ctrl_dt_s,
+        "seed": int(seed),
+        "topology": topology,
+        "transport": transport,
+        "delivered_boxes": [c for c, d in zip(box_colours, delivered, strict=True) if d],
+        "map_accuracy": fleet_pct,
+        "map_accuracy_union": float(union * 100),
+        "map_accuracy_per_robot": [round(float(a) * 100, 3) for a in acc],
+        "energy_j": energy,
+        "energy_j_per_robot": [round(float(e), 4) for e in energy_per_robot],
+        "score": composite_score(transport, fleet_pct, energy, cfg.score),
+        "score_weights": {"w_trans": cfg.score.w_trans, "w_map": cfg.score.w_map, "w_energy": cfg.score.w_energy},
+        "messages": {"sent": totals["sent"], "delivered": totals["delivered"],
+                     "dropped": totals["dropped_fault"] + totals["dropped_invalid"],
+                     "dropped_fault": totals["dropped_fault"], "dropped_invalid": totals["dropped_invalid"],
+                     "bytes_sent": totals["bytes_sent"], "bytes_delivered": totals["bytes_delivered"],
+                     "rejected": dict(rejected)},
+        "ledger_ok": ledger.check(),
+        "alive": [int(i) for i in np.flatnonzero(alive)],
+        "graph": {k: v for k, v in graph_stats(adjacency, np.flatnonzero(alive)).items() if k != "degrees"},
+    }

@@ -21,6 +21,7 @@ EVENTS = "events.jsonl"
 METRICS = "metrics.json"
 CONFIG = "config.toml"
 TRAJECTORY = "trajectory.csv"
+METRICS_EVERY_TICKS = 50  # partial metrics snapshot period
 TRAJECTORY_COLUMNS = ("tick", "robot", "x_m", "y_m", "yaw_rad", "vx_mps", "vy_mps", "yaw_rate_radps", "action")
 
 
@@ -35,30 +36,14 @@ def write_json_atomic(path: Path, data: Any) -> None:
     os.replace(tmp, path)
 
 
-class RunRecord:
-    """The run folder contract (README, Run folders), written so that a killed run stays readable.
+class RunFiles:
+    """Appending writers for an existing run folder: events.jsonl (one JSON object per line with at least
+    `tick` and `kind`, flushed as it happens), trajectory.csv (one row per robot per tick, flushed every
+    tick) and metrics.json (replaced atomically). The world server writes these in a fleet run."""
 
-    Created before anything runs, with config.toml and manifest.json (run_id, resolved config, seed,
-    versions, status "running"). events.jsonl gets one JSON object per line (at least `tick` and `kind`),
-    flushed as it happens; metrics.json is replaced atomically whenever written; trajectory.csv gets one row
-    per robot per tick, flushed every tick; `finish` stamps the final status. A SIGKILLed run thus leaves a
-    manifest saying "running", every event and trajectory row up to the kill, and the last metrics."""
-
-    def __init__(self, command: str, cfg: Config, argv: list[str], root: str | Path = "runs",
-                 run_id: str | None = None, path: str | Path | None = None):
-        self.run_id = run_id or (Path(path).name if path else new_run_id(command, cfg.seed))
-        self.path = Path(path) if path else Path(root) / self.run_id
-        self.path.mkdir(parents=True, exist_ok=bool(path))
-        if any(self.path.iterdir()):
-            raise FileExistsError(f"run folder {self.path} is not empty")
-        (self.path / CONFIG).write_text(dumps_toml(config_to_dict(cfg)))
-        self.manifest: dict[str, Any] = {
-            "run_id": self.run_id, "command": command, "argv": argv, "seed": cfg.seed, "status": "running",
-            "started_at": _now(), "config": config_to_dict(cfg), "host": socket.gethostname(), "pid": os.getpid(),
-            "versions": {"zenfleet": __version__, "python": platform.python_version(), **_package_versions()},
-        }
-        write_json_atomic(self.path / MANIFEST, self.manifest)
-        self._events = open(self.path / EVENTS, "a", buffering=1)  # noqa: SIM115  # line-buffered, closed in finish
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self._events = open(self.path / EVENTS, "a", buffering=1)  # noqa: SIM115  # line-buffered, closed in close
         self._trajectory = None
         self.n_events = 0
         self.last_tick = 0
@@ -72,7 +57,7 @@ class RunRecord:
     def trajectory(self, tick: int, poses, velocities, actions) -> None:
         """One row per robot: true pose, velocity and the action it took at this tick."""
         if self._trajectory is None:
-            self._trajectory = open(self.path / TRAJECTORY, "w")  # noqa: SIM115  # closed in finish
+            self._trajectory = open(self.path / TRAJECTORY, "w")  # noqa: SIM115  # closed in close
             self._trajectory.write(",".join(TRAJECTORY_COLUMNS) + "\n")
         rows = [f"{tick},{i},{p[0]:.5f},{p[1]:.5f},{p[2]:.5f},{v[0]:.5f},{v[1]:.5f},{v[2]:.5f},{int(a)}"
                 for i, (p, v, a) in enumerate(zip(poses, velocities, actions, strict=True))]
@@ -82,15 +67,52 @@ class RunRecord:
     def write_metrics(self, metrics: dict[str, Any]) -> None:
         write_json_atomic(self.path / METRICS, metrics)
 
-    def finish(self, status: str, **extra: Any) -> None:
-        if self._events.closed:
-            return
-        self.event("run_finished", self.last_tick, status=status)
+    @property
+    def closed(self) -> bool:
+        return self._events.closed
+
+    def close(self) -> None:
         self._events.close()
         if self._trajectory is not None:
             self._trajectory.close()
-        self.manifest.update(status=status, finished_at=_now(), **extra)
+
+
+class RunRecord(RunFiles):
+    """The run folder contract (README, Run folders), written so that a killed run stays readable.
+
+    Created before anything runs, with config.toml and manifest.json (run_id, resolved config, seed,
+    versions, status "running"), then the RunFiles; `finish` stamps the final status. A SIGKILLed run thus
+    leaves a manifest saying "running", every event and trajectory row up to the kill, and the last
+    metrics."""
+
+    def __init__(self, command: str, cfg: Config, argv: list[str], root: str | Path = "runs",
+                 run_id: str | None = None, path: str | Path | None = None, extra: dict | None = None):
+        run_id = run_id or (Path(path).name if path else new_run_id(command, cfg.seed))
+        path = Path(path) if path else Path(root) / run_id
+        path.mkdir(parents=True, exist_ok=True)
+        if any(path.iterdir()):
+            raise FileExistsError(f"run folder {path} is not empty")
+        self.run_id = run_id
+        (path / CONFIG).write_text(dumps_toml(config_to_dict(cfg)))
+        self.manifest: dict[str, Any] = {
+            "run_id": run_id, "command": command, "argv": argv, "seed": cfg.seed, "status": "running",
+            "started_at": _now(), "config": config_to_dict(cfg), "host": socket.gethostname(), "pid": os.getpid(),
+            "versions": {"zenfleet": __version__, "python": platform.python_version(), **_package_versions()},
+            **(extra or {}),
+        }
+        write_json_atomic(path / MANIFEST, self.manifest)
+        super().__init__(path)
+
+    def update_manifest(self, **fields: Any) -> None:
+        self.manifest.update(fields)
         write_json_atomic(self.path / MANIFEST, self.manifest)
+
+    def finish(self, status: str, **extra: Any) -> None:
+        if self.closed:
+            return
+        self.event("run_finished", self.last_tick, status=status)
+        self.close()
+        self.update_manifest(status=status, finished_at=_now(), **extra)
 
     def __enter__(self) -> RunRecord:
         return self
@@ -102,6 +124,17 @@ class RunRecord:
             self.finish("interrupted")
         else:
             self.finish("failed", error=f"{exc_type.__name__}: {exc}")
+
+
+def cpu_flags() -> list[str]:
+    """The CPU's feature flags (bit-identical physics holds within one CPU class)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return sorted(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return []
 
 
 def interrupt_on_sigterm() -> None:

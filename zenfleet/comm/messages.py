@@ -189,11 +189,12 @@ class SensorBundle:
     box_visible: np.ndarray
     box_range_m: np.ndarray
     box_bearing_rad: np.ndarray
+    final: bool = False  # the episode is over: merge, sense, report; no action
 
 
 def encode_sensors(s: SensorBundle) -> bytes:
     d = {"v": PROTOCOL_VERSION, "t": "sensors", "r": s.robot, "k": s.tick, "ts": s.time_s, "g": s.gyro_radps,
-         "bv": np.asarray(s.box_visible, dtype=np.uint8).tobytes()}
+         "bv": np.asarray(s.box_visible, dtype=np.uint8).tobytes(), "f": bool(s.final)}
     d |= {name: np.asarray(getattr(s, name), dtype="<f8").tobytes() for name in SENSOR_ARRAYS}
     return msgpack.packb(d, use_bin_type=True)
 
@@ -201,7 +202,9 @@ def encode_sensors(s: SensorBundle) -> bytes:
 def decode_sensors(payload: bytes, owner: int, n_beams: int, n_boxes: int) -> SensorBundle | Rejected:
     try:
         d = _unpack(payload, 64 + 8 * (n_beams + 8 + 3 * n_boxes) + 64 * len(SENSOR_ARRAYS), "sensors")
-        _only_keys(d, {"v", "t", "r", "k", "ts", "g", "bv", *SENSOR_ARRAYS})
+        _only_keys(d, {"v", "t", "r", "k", "ts", "g", "bv", "f", *SENSOR_ARRAYS})
+        if not isinstance(d["f"], bool):
+            raise _Invalid("type", "f")
         robot = _int(d, "r", 0, 2**31)
         arrays = {}
         for name, shape in SENSOR_ARRAYS.items():
@@ -218,10 +221,58 @@ def decode_sensors(payload: bytes, owner: int, n_beams: int, n_boxes: int) -> Se
             raise _Invalid("shape", "bv")
         bundle = SensorBundle(robot, _int(d, "k", 0, 2**40), _float(d, "ts"), arrays["lidar_m"],
                               arrays["odom_pose"], arrays["odom_delta"], _float(d, "g"), arrays["accel_mps2"],
-                              visible.astype(bool), arrays["box_range_m"], arrays["box_bearing_rad"])
+                              visible.astype(bool), arrays["box_range_m"], arrays["box_bearing_rad"], d["f"])
     except _Invalid as exc:
         return Rejected(exc.reason, exc.detail)
     return bundle if robot == owner else Rejected("spoofed", f"robot {robot} on robot {owner}'s key")
+
+
+@dataclass(frozen=True)
+class RobotReport:
+    """Robot -> world at the end of a run: its map (log-odds, float32) and its side of the ledger: per sender
+    what arrived (delivered, dropped by fault, dropped as invalid, bytes) and per receiver what it sent."""
+
+    robot: int
+    tick: int
+    logodds: np.ndarray  # (cells,) float32
+    received: np.ndarray  # (N, 4) int64 per sender: delivered, dropped_fault, dropped_invalid, bytes_delivered
+    sent: np.ndarray  # (N, 2) int64 per receiver: messages, bytes
+    rejected: dict = field(default_factory=dict)  # reason -> count
+
+
+def encode_report(r: RobotReport) -> bytes:
+    return msgpack.packb(
+        {"v": PROTOCOL_VERSION, "t": "report", "r": r.robot, "k": r.tick,
+         "m": np.asarray(r.logodds, dtype="<f4").tobytes(), "rc": np.asarray(r.received, dtype="<i8").tobytes(),
+         "sn": np.asarray(r.sent, dtype="<i8").tobytes(), "rj": {str(k): int(v) for k, v in r.rejected.items()}},
+        use_bin_type=True,
+    )
+
+
+def decode_report(payload: bytes, owner: int, n_robots: int, n_cells: int) -> RobotReport | Rejected:
+    try:
+        d = _unpack(payload, 256 + 4 * n_cells + 48 * n_robots + 64 * len(REASONS), "report")
+        _only_keys(d, {"v", "t", "r", "k", "m", "rc", "sn", "rj"})
+        robot = _int(d, "r", 0, n_robots - 1)
+        tick = _int(d, "k", 0, 2**40)
+        raw_map, raw_rc, raw_sn = _bytes(d, "m"), _bytes(d, "rc"), _bytes(d, "sn")
+        if len(raw_map) != 4 * n_cells or len(raw_rc) != 32 * n_robots or len(raw_sn) != 16 * n_robots:
+            raise _Invalid("shape", "report arrays")
+        logodds = np.frombuffer(raw_map, dtype="<f4").astype(np.float32)
+        if not np.isfinite(logodds).all():
+            raise _Invalid("non_finite", "m")
+        received = np.frombuffer(raw_rc, dtype="<i8").reshape(n_robots, 4).copy()
+        sent = np.frombuffer(raw_sn, dtype="<i8").reshape(n_robots, 2).copy()
+        if (received < 0).any() or (sent < 0).any():
+            raise _Invalid("out_of_range", "negative counts")
+        rejected = _field(d, "rj", dict)
+        if not all(k in REASONS and _is_int(v) and v >= 0 for k, v in rejected.items()):
+            raise _Invalid("out_of_range", "rj")
+    except _Invalid as exc:
+        return Rejected(exc.reason, exc.detail)
+    if robot != owner:
+        return Rejected("spoofed", f"robot {robot} on robot {owner}'s key")
+    return RobotReport(robot, tick, logodds, received, sent, dict(rejected))
 
 
 _COMMAND = re.compile(r"^[a-z][a-z0-9_]{0,31}$")

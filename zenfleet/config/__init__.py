@@ -16,6 +16,7 @@ from zenfleet.config.schema import (
     BoxDetectorConfig,
     CommConfig,
     Config,
+    FleetConfig,
     GoalZoneConfig,
     ImuConfig,
     LidarConfig,
@@ -37,7 +38,7 @@ def validated(cfg: Config) -> Config:
 
 
 __all__ = [
-    "PALETTE", "ArenaConfig", "BoxConfig", "BoxDetectorConfig", "CommConfig", "Config", "ConfigError",
+    "PALETTE", "ArenaConfig", "BoxConfig", "BoxDetectorConfig", "CommConfig", "Config", "ConfigError", "FleetConfig",
     "GoalZoneConfig", "ImuConfig", "LidarConfig", "MappingConfig", "ObstacleConfig", "OdometryConfig",
     "PolicyConfig", "Rect", "RobotConfig", "ScoreConfig", "TopologyConfig", "WorldConfig", "apply_override",
     "config_from_dict", "config_to_dict", "dumps_toml", "load_config", "save_config", "validated",

@@ -401,6 +401,28 @@ class ScoreConfig:
 
 
 @dataclass(frozen=True)
+class FleetConfig:
+    """The distributed fleet (`zenfleet run`): lockstep (tick t+1 starts when every live robot has acted for
+    tick t; deterministic) or real time (paced at `rtf` x real time; late robots keep their last action)."""
+
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    rtf: float = 1.0
+    backend: Literal["numpy", "torch"] = "numpy"  # policy inference in robot processes
+    startup_timeout_s: float = 60.0  # for every process to be ready
+    action_timeout_s: float = 10.0  # lockstep: a live robot silent this long is recorded as missing the tick
+    message_timeout_s: float = 5.0  # lockstep: how long a robot waits for a live neighbour's message
+    resend_s: float = 0.5  # lockstep: sensors are re-sent to a robot that has not acted after this long
+    report_timeout_s: float = 15.0  # end of run: how long the world waits for the robots' reports
+    progress_every_ticks: int = 25
+
+    def validate(self) -> None:
+        require_positive(self.rtf, "rtf")
+        for name in ("startup_timeout_s", "action_timeout_s", "message_timeout_s", "resend_s", "report_timeout_s"):
+            require_positive(getattr(self, name), name)
+        require(self.progress_every_ticks >= 1, "progress_every_ticks", "must be >= 1")
+
+
+@dataclass(frozen=True)
 class Config:
     """Root of the configuration: everything a run needs, saved resolved into every run folder."""
 
@@ -411,6 +433,7 @@ class Config:
     mapping: MappingConfig = field(default_factory=MappingConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     score: ScoreConfig = field(default_factory=ScoreConfig)
+    fleet: FleetConfig = field(default_factory=FleetConfig)
 
     def validate(self) -> None:
         require(self.seed >= 0, "seed", f"must be >= 0 (got {self.seed})")

@@ -41,3 +41,24 @@ def init_policy(hidden: int, seed: int) -> PolicyNet:
                 module.weight.uniform_(-bound, bound, generator=gen)
                 module.bias.uniform_(-bound, bound, generator=gen)
     return net
+
+
+class TorchPolicy:
+    """A checkpoint run through torch (robot processes with --backend torch): the NumpyPolicy interface."""
+
+    def __init__(self, weights: dict, hidden: int):
+        torch.set_num_threads(1)
+        self.net = PolicyNet(hidden)
+        self.net.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in weights.items()})
+        self.net.eval()
+
+    @classmethod
+    def load(cls, path) -> TorchPolicy:
+        from zenfleet.policy.checkpoint import load_checkpoint
+
+        weights, meta = load_checkpoint(path)
+        return cls(weights, meta.hidden)
+
+    def logits(self, obs):
+        with torch.no_grad():
+            return self.net(torch.as_tensor(obs, dtype=torch.float32)).numpy()

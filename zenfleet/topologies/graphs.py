@@ -5,7 +5,6 @@ undirected (symmetric); a custom file may be directed."""
 
 from __future__ import annotations
 
-import networkx as nx
 import numpy as np
 
 
@@ -75,6 +74,8 @@ def watts_strogatz(n: int, k: int, p: float, seed: int) -> np.ndarray:
     With networkx's k, k = 2 is a plain ring before rewiring. Fewer robots than k + 1 give the complete graph."""
     if n <= k + 1:
         return fully_connected(n)
+    import networkx as nx  # here, not at the top: robot processes build topologies and need not load it
+
     g = nx.watts_strogatz_graph(n, k, p, seed=seed)
     return from_edges(n, g.edges())
 

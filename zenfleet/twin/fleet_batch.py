@@ -18,10 +18,10 @@ from zenfleet.comm.messages import MessageLimits, encode_robot_message
 from zenfleet.comm.receive import LinkFilter, ReceivePath, deliver_all
 from zenfleet.config.schema import Config
 from zenfleet.grid import arena_grid
-from zenfleet.metrics import composite_score, map_accuracy, union_classes
+from zenfleet.metrics import composite_score, fleet_metrics, map_accuracy
 from zenfleet.robot_agent.brain import RobotBrains
 from zenfleet.robot_agent.observation import OBS_DIM
-from zenfleet.topologies import build_topology, graph_stats
+from zenfleet.topologies import build_topology
 from zenfleet.world_server.frame import SensorFrame
 from zenfleet.world_server.world_batch import WorldBatch
 
@@ -163,38 +163,10 @@ class FleetBatch:
                                self.cfg.score)
 
     def metrics(self, b: int = 0) -> dict:
-        alive = self.alive[b]
-        acc = self.map_accuracy(b)
-        logodds = self.brains.maps.logodds[self.rows(b)][alive]
-        union = map_accuracy(union_classes(logodds, self.cfg.mapping)[None], self.world.ground_truth_map)[0]
-        delivered = self.world.delivered()[b]
-        transport = int(delivered.sum())
-        fleet_pct = float(acc[alive].mean() * 100) if alive.any() else 0.0
-        path = self.paths[b]
-        energy = float(path.energy_j.sum())
-        totals = self.ledgers[b].totals()
-        return {
-            "tick": int(self.world.tick[b]),
-            "sim_time_s": float(self.world.tick[b]) * self.cfg.world.ctrl_dt_s,
-            "seed": int(self.seeds[b]),
-            "topology": self.topology.name,
-            "transport": transport,
-            "delivered_boxes": [c for c, d in zip(self.world.box_colours, delivered, strict=True) if d],
-            "map_accuracy": fleet_pct,
-            "map_accuracy_union": float(union * 100),
-            "map_accuracy_per_robot": [round(float(a) * 100, 3) for a in acc],
-            "energy_j": energy,
-            "energy_j_per_robot": [round(float(e), 4) for e in path.energy_j],
-            "score": composite_score(transport, fleet_pct, energy, self.cfg.score),
-            "score_weights": {"w_trans": self.cfg.score.w_trans, "w_map": self.cfg.score.w_map,
-                              "w_energy": self.cfg.score.w_energy},
-            "messages": {"sent": totals["sent"], "delivered": totals["delivered"],
-                         "dropped": totals["dropped_fault"] + totals["dropped_invalid"],
-                         "dropped_fault": totals["dropped_fault"], "dropped_invalid": totals["dropped_invalid"],
-                         "bytes_sent": totals["bytes_sent"], "bytes_delivered": totals["bytes_delivered"],
-                         "rejected": path.rejected_totals()},
-            "ledger_ok": self.ledgers[b].check(),
-            "alive": [int(i) for i in np.flatnonzero(alive)],
-            "graph": {k: v for k, v in graph_stats(self.adjacency[b], np.flatnonzero(alive)).items()
-                      if k != "degrees"},
-        }
+        return fleet_metrics(
+            self.cfg, tick=int(self.world.tick[b]), seed=int(self.seeds[b]), topology=self.topology.name,
+            box_colours=self.world.box_colours, delivered=self.world.delivered()[b],
+            logodds=self.brains.maps.logodds[self.rows(b)], ground_truth=self.world.ground_truth_map,
+            ledger=self.ledgers[b], rejected=self.paths[b].rejected_totals(), alive=self.alive[b],
+            adjacency=self.adjacency[b],
+        )

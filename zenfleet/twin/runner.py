@@ -8,11 +8,9 @@ import numpy as np
 
 from zenfleet.config.schema import Config
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
-from zenfleet.run_record import RunRecord
+from zenfleet.run_record import METRICS_EVERY_TICKS, RunRecord
 from zenfleet.topologies.graphs import edges_of
 from zenfleet.twin.fleet_env import FleetEnv
-
-METRICS_EVERY_TICKS = 50
 
 
 def run_episode(cfg: Config, record: RunRecord | None = None, steps: int | None = None,

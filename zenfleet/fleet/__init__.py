@@ -1,0 +1,1 @@
+"""The distributed fleet: the `zenfleet run` launcher and the management of its processes."""

@@ -1,0 +1,137 @@
+"""Child processes of a fleet run: spawned in their own process groups, logged, watched, torn down."""
+
+from __future__ import annotations
+
+import os
+import selectors
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+CHILD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    log_path: Path
+    ready: bool = False
+    lines: list[str] = field(default_factory=list)
+    expected_exit: bool = False  # a planned stop (teardown, fault injection) is not a crash
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+
+class Children:
+    """Spawns `python -m zenfleet <command> ...` children. Each child's stderr goes to logs/<name>.log; its
+    stdout (READY / STARTED / PROGRESS / DONE lines) comes back here and is copied into the same log."""
+
+    def __init__(self, log_dir: Path):
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.children: dict[str, Child] = {}
+        self.selector = selectors.DefaultSelector()
+        self._partial: dict[str, str] = {}
+
+    def spawn(self, name: str, args: list[str]) -> Child:
+        log_path = self.log_dir / f"{name}.log"
+        log = open(log_path, "ab")  # noqa: SIM115  # the child owns it from here
+        proc = subprocess.Popen([sys.executable, "-m", "zenfleet", *args], stdout=subprocess.PIPE, stderr=log,
+                                stdin=subprocess.DEVNULL, env=os.environ | CHILD_ENV, start_new_session=True)
+        log.close()
+        os.set_blocking(proc.stdout.fileno(), False)
+        child = Child(name, proc, log_path)
+        self.children[name] = child
+        self.selector.register(proc.stdout, selectors.EVENT_READ, child)
+        self._partial[name] = ""
+        return child
+
+    def poll_lines(self, timeout_s: float) -> list[tuple[Child, str]]:
+        """Lines the children printed within timeout_s."""
+        out = []
+        for key, _ in self.selector.select(timeout_s):
+            child: Child = key.data
+            try:
+                chunk = key.fileobj.read()
+            except (BlockingIOError, ValueError):
+                continue
+            if not chunk:
+                self.selector.unregister(key.fileobj)
+                continue
+            text = self._partial[child.name] + chunk.decode(errors="replace")
+            *complete, self._partial[child.name] = text.split("\n")
+            with open(child.log_path, "a") as log:
+                for line in complete:
+                    log.write(f"[stdout] {line}\n")
+            for line in complete:
+                if line.startswith("READY"):
+                    child.ready = True
+                child.lines.append(line)
+                out.append((child, line))
+        return out
+
+    def wait_ready(self, names: list[str], timeout_s: float) -> None:
+        """Until every named child printed READY; a child that exits first, or the timeout, is an error."""
+        deadline = time.monotonic() + timeout_s
+        while not all(self.children[n].ready for n in names):
+            for n in names:
+                c = self.children[n]
+                if not c.ready and c.proc.poll() is not None:
+                    raise ChildFailed(f"{n} exited with {c.proc.returncode} before it was ready (see {c.log_path})")
+            if time.monotonic() > deadline:
+                late = [n for n in names if not self.children[n].ready]
+                raise ChildFailed(f"{late} not ready within {timeout_s} s")
+            self.poll_lines(0.05)
+
+    def crashed(self) -> list[Child]:
+        """Children that died unexpectedly: a non-zero exit (killed, failed) not caused by us. Exit 0 is a
+        process ending on its own terms (a robot leaves when the world says the run is done)."""
+        return [c for c in self.children.values()
+                if not c.expected_exit and c.proc.poll() is not None and c.proc.returncode != 0]
+
+    def stop(self, name: str, grace_s: float = 3.0) -> None:
+        """SIGTERM to the child's process group, SIGKILL after grace_s."""
+        child = self.children[name]
+        child.expected_exit = True
+        _signal_group(child.proc, signal.SIGTERM)
+        try:
+            child.proc.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            _signal_group(child.proc, signal.SIGKILL)
+            child.proc.wait()
+
+    def stop_all(self, order: list[str] | None = None, grace_s: float = 3.0) -> None:
+        names = order or list(self.children)
+        live = [n for n in names if self.children[n].proc.poll() is None]
+        for n in live:
+            self.children[n].expected_exit = True
+            _signal_group(self.children[n].proc, signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for n in live:
+            proc = self.children[n].proc
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                _signal_group(proc, signal.SIGKILL)
+                proc.wait()
+        for c in self.children.values():  # stragglers of any group (a child's own children)
+            _signal_group(c.proc, signal.SIGKILL)
+            if c.proc.stdout:
+                c.proc.stdout.close()
+
+
+def _signal_group(proc: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(proc.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+class ChildFailed(RuntimeError):
+    pass

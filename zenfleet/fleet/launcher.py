@@ -1,0 +1,207 @@
+"""`zenfleet run`: the distributed fleet. A router, a world server and one process per robot, over Zenoh.
+
+The router enforces the topology with an ACL compiled from the adjacency (zenoh/router.json5 in the run
+folder, credentials per subject in zenoh/credentials/, mode 0600, written before anything starts).
+Processes start in order (router, world, robots) on their READY lines; the world starts tick 0 once every
+robot's liveliness token is up. Ctrl-C or a crash ends the run cleanly: the world writes what it has, every
+process group is stopped, the manifest says why."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from zenfleet.comm.acl import compile_acl, robot_subject
+from zenfleet.comm.credentials import write_router_config, write_run_credentials
+from zenfleet.comm.zenoh_session import router_config
+from zenfleet.config import Config
+from zenfleet.config.cli import add_config_args, report_config_error
+from zenfleet.config.errors import ConfigError
+from zenfleet.fleet.children import ChildFailed, Children
+from zenfleet.proc import free_port
+from zenfleet.run_record import METRICS, RunRecord, cpu_flags, interrupt_on_sigterm, new_run_id
+from zenfleet.sim import add_episode_args, print_summary, resolve_config
+from zenfleet.topologies import build_topology
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="zenfleet run", description=__doc__)
+    add_config_args(parser)
+    add_episode_args(parser)
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), help="= --set fleet.mode=...")
+    parser.add_argument("--rtf", type=float, help="real-time factor for --mode realtime (= --set fleet.rtf=...)")
+    parser.add_argument("--backend", choices=("numpy", "torch"), help="policy inference in robot processes")
+    parser.add_argument("--quiet", action="store_true", help="no progress line")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    extra = [f'fleet.mode="{args.mode}"'] if args.mode else []
+    extra += [f"fleet.rtf={args.rtf}"] if args.rtf is not None else []
+    extra += [f'fleet.backend="{args.backend}"'] if args.backend else []
+    try:
+        cfg = resolve_config(args, extra)
+        topology = build_topology(cfg.topology, cfg.world.n_robots)
+    except ConfigError as exc:
+        return report_config_error(parser.prog, exc)
+    run_id = args.run_id or (Path(args.out).name if args.out else new_run_id("run", cfg.seed))
+    run_dir = Path(args.out) if args.out else Path(args.runs_dir) / run_id
+    fresh_policy = cfg.policy.kind == "network" and not cfg.policy.path
+    if fresh_policy:  # robots load weights with numpy: write the fresh ones as a checkpoint first
+        from zenfleet.config import load_config
+
+        policy_path = (run_dir / "policy" / "init.npz").resolve()
+        cfg = load_config(args.config, [*args.overrides, *extra, f"policy.path={json.dumps(str(policy_path))}"])
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    interrupt_on_sigterm()
+    try:
+        record = RunRecord("run", cfg, ["run", *(argv if argv is not None else sys.argv[1:])], path=run_dir,
+                           run_id=run_id, extra={"router_endpoint": endpoint, "mode": cfg.fleet.mode,
+                                                 "cpu_flags": cpu_flags()})
+    except FileExistsError as exc:
+        print(f"{parser.prog}: {exc}", file=sys.stderr)
+        return 2
+    if fresh_policy:
+        _write_fresh_policy(cfg, Path(cfg.policy.path))
+    return Launch(cfg, record, topology, endpoint, quiet=args.quiet).run(json_out=args.json)
+
+
+def _write_fresh_policy(cfg: Config, path: Path) -> None:
+    from zenfleet.policy.checkpoint import PolicyMeta, save_checkpoint, torch_weights
+    from zenfleet.policy.network import init_policy
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(path, torch_weights(init_policy(cfg.policy.hidden, cfg.seed)),
+                    PolicyMeta(hidden=cfg.policy.hidden, topology=cfg.topology.name, training_seed=-1,
+                               extra={"untrained": True, "init_seed": cfg.seed}))
+
+
+class Launch:
+    def __init__(self, cfg: Config, record: RunRecord, topology, endpoint: str, quiet: bool = False):
+        self.cfg = cfg
+        self.record = record
+        self.topology = topology
+        self.endpoint = endpoint
+        self.quiet = quiet
+        self.run_dir = record.path
+        self.children = Children(self.run_dir / "logs")
+        self.progress: dict = {}
+
+    def _zenoh_files(self) -> dict[str, Path]:
+        run, n = self.record.run_id, self.cfg.world.n_robots
+        creds = write_run_credentials(self.run_dir, run, n, self.endpoint)
+        router = router_config(self.endpoint, compile_acl(run, self.topology.adjacency),
+                               str((self.run_dir / "zenoh" / "passwords.txt").resolve()))
+        creds["router"] = write_router_config(self.run_dir, router)
+        return creds
+
+    def run(self, json_out: bool = False) -> int:
+        cfg, n = self.cfg, self.cfg.world.n_robots
+        started = time.perf_counter()
+        status, error, code = "completed", None, 0
+        try:
+            files = self._zenoh_files()
+            config_path = str(self.run_dir / "config.toml")
+            self.children.spawn("router", ["router", "--config", str(files["router"])])
+            self.children.wait_ready(["router"], cfg.fleet.startup_timeout_s)
+            self.children.spawn("world", ["world", "--config", config_path, "--credentials", str(files["world"]),
+                                          "--run-dir", str(self.run_dir)])
+            self.children.wait_ready(["world"], cfg.fleet.startup_timeout_s)
+            for i in range(n):
+                name = robot_subject(i)
+                self.children.spawn(name, ["robot", "--id", str(i), "--config", config_path,
+                                           "--credentials", str(files[name])])
+            self.record.update_manifest(processes={name: c.pid for name, c in self.children.children.items()})
+            world_code = self._watch(started)
+            if world_code != 0:
+                status, error, code = "failed", f"world server exited with {world_code}", 1
+        except KeyboardInterrupt:
+            status, error, code = "interrupted", "interrupted", 130
+        except ChildFailed as exc:
+            status, error, code = "failed", str(exc), 1
+        finally:
+            self._teardown()
+        metrics = self._metrics()
+        if status == "completed" and not metrics.get("ledger_ok", False):
+            status, error, code = "invalid", "the message ledger does not balance", 1
+        self.record.finish(status, **({"error": error} if error else {}),
+                           startup_s=self.progress.get("startup_s"),
+                           summary={k: metrics.get(k) for k in ("transport", "map_accuracy", "energy_j", "score")})
+        self._print_end(metrics, status, error, json_out)
+        return code
+
+    def _watch(self, started: float) -> int:
+        """Relay the world's progress until it exits; a crashed child ends the run."""
+        world = self.children.children["world"]
+        while world.proc.poll() is None:
+            for child, line in self.children.poll_lines(0.1):
+                if child.name != "world":
+                    continue
+                if line.startswith("STARTED"):
+                    self.progress["startup_s"] = round(time.perf_counter() - started, 3)
+                    self.record.event("fleet_started", 0, startup_s=self.progress["startup_s"])
+                elif line.startswith("PROGRESS"):
+                    self.progress.update(json.loads(line.split(" ", 1)[1]))
+                    self._show_progress()
+            crashed = [c for c in self.children.crashed() if c.name != "world"]
+            if crashed:
+                names = ", ".join(f"{c.name} (exit {c.proc.returncode})" for c in crashed)
+                self.record.event("process_crashed", self.progress.get("tick", 0), processes=names)
+                raise ChildFailed(f"{names} exited during the run; see {self.run_dir / 'logs'}")
+        for _ in range(3):  # the world's last lines
+            self.children.poll_lines(0.05)
+        if not self.quiet and sys.stderr.isatty():
+            print(file=sys.stderr)
+        return world.proc.returncode
+
+    def _show_progress(self) -> None:
+        if self.quiet:
+            return
+        p, steps = self.progress, self.cfg.world.episode_steps
+        line = (f"tick {p['tick']}/{steps}  sim {p['sim_time_s']:.1f} s  wall {p['wall_s']:.1f} s  boxes "
+                f"{p['delivered']}  robots {p['alive']}  msgs/s {p['messages_per_s']:.0f}  missed {p['missed']}")
+        if sys.stderr.isatty():
+            print(f"\r{line}   ", end="", file=sys.stderr, flush=True)
+        elif p["tick"] % max(1, steps // 10) < self.cfg.fleet.progress_every_ticks:
+            print(line, file=sys.stderr, flush=True)
+
+    def _teardown(self) -> None:
+        """The world first (it writes what it has), then robots and the router."""
+        kids = self.children.children
+        if "world" in kids and kids["world"].proc.poll() is None:
+            self.children.stop("world", grace_s=10.0)
+        robots = [name for name in kids if name.startswith("robot_")]
+        # Robots leave on their own when the world says done or disappears: give them a moment.
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and any(kids[r].proc.poll() is None for r in robots):
+            self.children.poll_lines(0.05)
+        self.children.stop_all([*robots, "router"] if "router" in kids else robots)
+
+    def _metrics(self) -> dict:
+        try:
+            return json.loads((self.run_dir / METRICS).read_text())
+        except (OSError, ValueError):
+            return {}
+
+    def _print_end(self, metrics: dict, status: str, error: str | None, json_out: bool) -> None:
+        if json_out:
+            print(json.dumps(metrics | {"status": status, "run_dir": str(self.run_dir),
+                                        "startup_s": self.progress.get("startup_s")}, indent=2))
+            return
+        if status != "completed" or "messages" not in metrics:
+            print(f"zenfleet run: {status}: {error or ''} (partial results in {self.run_dir})", file=sys.stderr)
+            if "messages" not in metrics:
+                return
+        print_summary(metrics | {"run_dir": str(self.run_dir), "controller": self.cfg.policy.kind,
+                                 "controller_ms_per_tick": None, "world_ms_per_tick": None})
+        print(f"  fleet: {self.cfg.fleet.mode}, {self.cfg.world.n_robots} robot processes, startup "
+              f"{self.progress.get('startup_s')} s, missed deadlines {metrics.get('missed_deadlines')}")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

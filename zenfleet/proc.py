@@ -1,0 +1,52 @@
+"""Process helpers shared by the fleet's processes: a name `ps` shows, and free loopback ports."""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import resource
+import socket
+import sys
+
+PR_SET_NAME = 15
+
+
+def name_process(name: str) -> None:
+    """Set the kernel's name of this process (what `ps -e`, `top` and `pkill` see; 15 bytes), Linux only.
+    The command line keeps its `--id N` too, for `ps -f`."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None)
+        libc.prctl(PR_SET_NAME, ctypes.c_char_p(name.encode()[:15]), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on `host` now (the router binds it a moment later; a clash fails loudly at start)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def memory_mb() -> dict[str, float]:
+    """Current and peak resident memory of this process (VmRSS, VmHWM). Not getrusage's ru_maxrss: after
+    exec that can still hold the parent's peak."""
+    out = {}
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith(("VmRSS:", "VmHWM:")):
+                key, value = line.split(":")
+                out[{"VmRSS": "rss_mb", "VmHWM": "peak_rss_mb"}[key]] = round(int(value.split()[0]) / 1024, 1)
+    except OSError:
+        pass
+    return out
+
+
+def report_resources(name: str) -> None:
+    """One RESOURCES line on stderr (the process log): CPU seconds and resident memory."""
+    use = resource.getrusage(resource.RUSAGE_SELF)
+    line = {"process": name, "cpu_user_s": round(use.ru_utime, 3), "cpu_system_s": round(use.ru_stime, 3),
+            **memory_mb()}
+    print(f"RESOURCES {json.dumps(line)}", file=sys.stderr, flush=True)

@@ -1,0 +1,269 @@
+"""`zenfleet robot`: one robot as its own process, talking to the world and its neighbours only via Zenoh.
+
+Each tick: the world's sensor bundle arrives; the robot merges its neighbours' messages of the previous tick
+(lockstep: it waits for every live in-neighbour's, known through liveliness, up to fleet.message_timeout_s),
+senses, observes, runs its controller, publishes its message and then its action. The final bundle ends
+the run: the robot merges, senses and sends its report (map and ledger side). It exits when the world
+says the run is done, or within about a second of the world disappearing."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import time
+
+import numpy as np
+
+from zenfleet.comm import keys
+from zenfleet.comm.credentials import read_credentials
+from zenfleet.comm.ledger import MessageLedger
+from zenfleet.comm.messages import (
+    ActionCommand,
+    MessageLimits,
+    Rejected,
+    RobotMessage,
+    RobotReport,
+    SensorBundle,
+    decode_robot_message,
+    decode_sensors,
+    encode_action,
+    encode_report,
+    encode_robot_message,
+)
+from zenfleet.comm.receive import ReceivePath
+from zenfleet.comm.zenoh_session import Bus, client_config
+from zenfleet.config import Config, ConfigError, load_config
+from zenfleet.grid import arena_grid
+from zenfleet.proc import name_process, report_resources
+from zenfleet.robot_agent.brain import RobotBrains
+from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
+from zenfleet.topologies import build_topology
+from zenfleet.world_server.frame import SensorFrame
+
+
+class Stop(Exception):
+    pass
+
+
+class RobotProcess:
+    def __init__(self, cfg: Config, robot_id: int, creds: dict, connect: str | None = None, backend: str = "numpy"):
+        self.cfg = cfg
+        self.i = robot_id
+        self.run_id = creds["run"]
+        n = cfg.world.n_robots
+        self.n = n
+        topology = build_topology(cfg.topology, n)
+        self.senders = [int(j) for j in topology.senders_to(robot_id)]
+        self.receivers = [int(j) for j in topology.receivers_of(robot_id)]
+        self.brains = RobotBrains(cfg, [robot_id], in_degree=[len(self.senders)])
+        self.controller = make_controller(cfg, 1, policy=self._policy(backend))
+        self.rng = robot_rng(cfg.seed, robot_id)
+        grid = arena_grid(cfg.world)
+        self.ledger = MessageLedger(n)
+        limits = MessageLimits(cfg.comm.budget_bytes, grid.nx * grid.ny, n, len(cfg.world.goal_zones))
+        self.path = ReceivePath(self.ledger, limits, cfg.comm.energy_per_message_j)
+        self.limits = limits
+        self.neighbour_alive = {j: False for j in set(self.senders) | set(self.receivers)}
+        self.world_alive = False
+        self.buffer: dict[tuple[int, int], tuple[bytes, RobotMessage]] = {}  # (tick, sender) -> message
+        self.pending_sensors: list[SensorBundle] = []
+        self.last_tick = -1
+        self.last_action: bytes | None = None
+        self.done = False
+        self.late_messages = 0
+        self.timing = {"ticks": 0, "wait_s": 0.0, "work_s": 0.0, "cpu_s": 0.0}
+        self.bus = Bus(client_config(connect or creds["connect"], creds["user"], creds["password"]))
+        self.bus.subscribe(keys.sensors(self.run_id, robot_id))
+        for j in self.senders:
+            self.bus.subscribe(keys.comm(self.run_id, j))
+        self.bus.subscribe(keys.world(self.run_id))
+        self.bus.watch_alive(keys.alive(self.run_id, "world"))
+        for j in self.neighbour_alive:
+            self.bus.watch_alive(keys.alive(self.run_id, j))
+        # Last: once the world sees this token, the router already holds every subscription above.
+        self.bus.declare_alive(keys.alive(self.run_id, robot_id))
+
+    def _policy(self, backend: str):
+        if self.cfg.policy.kind != "network":
+            return None
+        if not self.cfg.policy.path:
+            raise ConfigError("policy.path", "robot processes need a checkpoint (the launcher writes one for fresh "
+                                             "weights)")
+        if backend == "torch":
+            from zenfleet.policy.network import TorchPolicy
+
+            return TorchPolicy.load(self.cfg.policy.path)
+        from zenfleet.policy.runtime import NumpyPolicy
+
+        return NumpyPolicy.load(self.cfg.policy.path)
+
+    # --- messages --------------------------------------------------------------------------------------
+
+    def _pump(self, timeout_s: float) -> None:
+        m = self.bus.get(timeout_s)
+        while m is not None:
+            self._handle(m)
+            m = self.bus.get(0.0)
+
+    def _handle(self, m) -> None:
+        if m.kind in ("alive", "gone"):
+            who = m.key.rsplit("/", 1)[-1]
+            if who == "world":
+                self.world_alive = m.kind == "alive"
+                if not self.world_alive:
+                    raise Stop("the world is gone")
+            elif who.isdigit() and int(who) in self.neighbour_alive:
+                self.neighbour_alive[int(who)] = m.kind == "alive"
+            return
+        if m.key.endswith("/sensors"):
+            bundle = decode_sensors(m.payload, self.i, self.cfg.world.lidar.n_beams, len(self.cfg.world.goal_zones))
+            if isinstance(bundle, Rejected):
+                print(f"robot {self.i}: rejected sensors ({bundle.reason})", file=sys.stderr)
+            elif bundle.tick == self.last_tick and self.last_action is not None:
+                self.bus.put(keys.action(self.run_id, self.i), self.last_action)  # the world asked again
+            elif bundle.tick > self.last_tick:
+                self.pending_sensors.append(bundle)
+            return
+        if "/comm/" in m.key:
+            sender = keys.robot_of(m.key)
+            decoded = decode_robot_message(m.payload, sender, self.limits)
+            if isinstance(decoded, Rejected):
+                # Counted on arrival: a payload that cannot be read cannot say which tick it belongs to.
+                self.path.arrive(sender, self.i, self.last_tick + 1, m.payload, decode=lambda: decoded)
+            elif decoded.tick < self.last_tick:
+                self.late_messages += 1  # its tick is past: merged with the next tick's
+                self.buffer[(decoded.tick, sender)] = (m.payload, decoded)
+            else:
+                self.buffer[(decoded.tick, sender)] = (m.payload, decoded)
+            return
+        if m.key.endswith("/status"):
+            try:
+                status = json.loads(m.payload)
+            except ValueError:
+                return
+            if isinstance(status, dict) and status.get("state") == "done":
+                self.done = True
+
+    # --- the loop --------------------------------------------------------------------------------------
+
+    def run(self) -> None:
+        while not self.done:
+            if self.pending_sensors:
+                bundle = min(self.pending_sensors, key=lambda b: b.tick)
+                self.pending_sensors = [b for b in self.pending_sensors if b.tick > bundle.tick]
+                self.step(bundle)
+            else:
+                self._pump(0.05)
+
+    def step(self, bundle: SensorBundle) -> None:
+        tick = bundle.tick
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        if tick > 0 and self.cfg.fleet.mode == "lockstep":
+            self._wait_for_neighbours(tick - 1)
+        self.timing["wait_s"] += time.perf_counter() - t0
+        for key in sorted(k for k in self.buffer if k[0] < tick):
+            payload, msg = self.buffer.pop(key)
+            delivered = self.path.arrive(key[1], self.i, tick, payload, decode=lambda msg=msg: msg)
+            if delivered is not None:
+                self.brains.hear(0, delivered)
+        frame = SensorFrame(tick, bundle.time_s, bundle.lidar_m[None], bundle.odom_pose[None],
+                            bundle.odom_delta[None], np.array([bundle.gyro_radps]), bundle.accel_mps2[None],
+                            bundle.box_visible[None], bundle.box_range_m[None], bundle.box_bearing_rad[None])
+        self.brains.sense(frame, tick)
+        self.last_tick = tick
+        if bundle.final:
+            self._report(tick)
+            return
+        obs = self.brains.observation()
+        uniforms = self.rng.random(N_UNIFORMS)[None]
+        actions, intents = self.controller.act(self.brains, frame, obs, uniforms)
+        self.brains.remember_action(actions)
+        msg = self.brains.compose(0, tick, tick * self.cfg.world.ctrl_dt_s, int(intents[0]))
+        payload = encode_robot_message(msg)
+        self.bus.put(keys.comm(self.run_id, self.i), payload)
+        for j in self.receivers:
+            if self.neighbour_alive.get(j):
+                self.ledger.sent[self.i, j] += 1
+                self.ledger.bytes_sent[self.i, j] += len(payload)
+        self.last_action = encode_action(ActionCommand(self.i, tick, int(actions[0])))
+        self.bus.put(keys.action(self.run_id, self.i), self.last_action)
+        self.timing["ticks"] += 1
+        self.timing["work_s"] += time.perf_counter() - t0
+        self.timing["cpu_s"] += time.process_time() - c0
+
+    def _wait_for_neighbours(self, tick: int) -> None:
+        deadline = time.monotonic() + self.cfg.fleet.message_timeout_s
+        while True:
+            missing = [j for j in self.senders if self.neighbour_alive.get(j) and (tick, j) not in self.buffer]
+            if not missing:
+                return
+            if time.monotonic() > deadline:
+                print(f"robot {self.i}: tick {tick}: no message from {missing} in time", file=sys.stderr)
+                return
+            self._pump(0.02)
+
+    def _report(self, tick: int) -> None:
+        received = np.stack([self.ledger.delivered[:, self.i], self.ledger.dropped_fault[:, self.i],
+                             self.ledger.dropped_invalid[:, self.i], self.ledger.bytes_delivered[:, self.i]], axis=1)
+        sent = np.stack([self.ledger.sent[self.i], self.ledger.bytes_sent[self.i]], axis=1)
+        report = RobotReport(self.i, tick, self.brains.maps.logodds[0], received, sent,
+                             dict(self.path.rejected[self.i]))
+        self.bus.put(keys.report(self.run_id, self.i), encode_report(report))
+
+    def close(self) -> None:
+        t = self.timing
+        if t["ticks"]:
+            per = 1e3 / t["ticks"]
+            print(f"robot {self.i}: {t['ticks']} ticks; per tick {t['work_s'] * per:.2f} ms from sensors to action "
+                  f"({t['cpu_s'] * per:.2f} ms CPU, {t['wait_s'] * per:.2f} ms waiting for neighbours); "
+                  f"{self.late_messages} late messages", file=sys.stderr)
+        report_resources(f"robot_{self.i:02d}")
+        self.bus.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="zenfleet robot", description=__doc__)
+    parser.add_argument("--id", type=int, required=True, help="robot id")
+    parser.add_argument("--config", required=True, help="the run's resolved config (RUN/config.toml)")
+    parser.add_argument("--credentials", required=True, help="RUN/zenoh/credentials/robot_NN.json")
+    parser.add_argument("--connect", help="router endpoint, e.g. tcp/10.0.0.5:7447 (default: from credentials)")
+    parser.add_argument("--backend", choices=("numpy", "torch"), help="policy inference (default: fleet.backend)")
+    args = parser.parse_args(argv)
+    name_process(f"zf-robot-{args.id}")
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    try:
+        cfg = load_config(args.config)
+        creds = read_credentials(args.credentials)
+        if not 0 <= args.id < cfg.world.n_robots:
+            raise ValueError(f"--id {args.id} is not a robot of this run (0..{cfg.world.n_robots - 1})")
+    except (ConfigError, ValueError) as exc:
+        print(f"zenfleet robot: {exc}", file=sys.stderr)
+        return 2
+
+    def stop(signum, frame):
+        raise Stop(f"signal {signum}")
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    try:
+        robot = RobotProcess(cfg, args.id, creds, args.connect, args.backend or cfg.fleet.backend)
+    except ConfigError as exc:
+        print(f"zenfleet robot: {exc}", file=sys.stderr)
+        return 2
+    print(f"READY robot {args.id}", flush=True)
+    try:
+        robot.run()
+        return 0
+    except Stop as exc:
+        print(f"robot {args.id}: stopping: {exc}", file=sys.stderr)
+        return 0
+    finally:
+        robot.close()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

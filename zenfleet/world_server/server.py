@@ -1,0 +1,319 @@
+"""`zenfleet world`: the world server process. Physics, sensors and task rules, served over Zenoh.
+
+Lockstep (default): tick t+1 starts when every live robot has acted for tick t (bit-deterministic; a
+robot that stays silent past fleet.action_timeout_s is recorded as missing the tick and keeps its last
+action). Real time: ticks are paced at ctrl_dt_s / rtf of wall time; an action arriving after its tick's
+deadline is a missed deadline and the robot keeps its previous action. The run ends with a final sensor
+frame, after which every robot reports its map and its side of the message ledger; the world writes
+trajectory.csv, events.jsonl and metrics.json into the run folder."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from zenfleet.actions import Action
+from zenfleet.comm import keys
+from zenfleet.comm.credentials import read_credentials
+from zenfleet.comm.ledger import MessageLedger
+from zenfleet.comm.messages import (
+    ActionCommand,
+    Rejected,
+    RobotReport,
+    SensorBundle,
+    decode_action,
+    decode_report,
+    encode_sensors,
+)
+from zenfleet.comm.zenoh_session import Bus, client_config
+from zenfleet.config import Config, ConfigError, load_config
+from zenfleet.metrics import fleet_metrics
+from zenfleet.proc import name_process, report_resources
+from zenfleet.run_record import METRICS_EVERY_TICKS, RunFiles
+from zenfleet.topologies import build_topology
+from zenfleet.world_server.frame import SensorFrame
+from zenfleet.world_server.world import World
+
+STOP = int(Action.STOP)
+
+
+class Stop(Exception):
+    """SIGTERM / SIGINT: end the run now, writing what there is."""
+
+
+class WorldServer:
+    def __init__(self, cfg: Config, creds: dict, run_dir: Path, connect: str | None = None):
+        self.cfg = cfg
+        self.run_id = creds["run"]
+        self.n = cfg.world.n_robots
+        self.world = World(cfg.world)
+        self.topology = build_topology(cfg.topology, self.n)
+        self.files = RunFiles(run_dir)
+        self.bus = Bus(client_config(connect or creds["connect"], creds["user"], creds["password"]))
+        # One subscriber per robot key, not robot/*/action: a robot learns of a subscription only through its
+        # own ACL rules, and a wildcard one is not wholly covered by them (delivery then became erratic).
+        for i in range(self.n):
+            self.bus.subscribe(keys.action(self.run_id, i))
+            self.bus.subscribe(keys.report(self.run_id, i))
+        self.bus.subscribe(keys.control(self.run_id))
+        self.bus.watch_alive(keys.alive(self.run_id, "*"))
+        self.bus.declare_alive(keys.alive(self.run_id, "world"))
+        self.alive = np.zeros(self.n, dtype=bool)
+        self.ever_alive = np.zeros(self.n, dtype=bool)
+        self.actions: dict[int, ActionCommand] = {}
+        self.reports: dict[int, RobotReport] = {}
+        self.invalid: dict[str, int] = {}
+        self.misses = np.zeros(self.n, dtype=np.int64)
+        self.started_wall: float | None = None
+        self.timing = {"publish_s": 0.0, "wait_s": 0.0, "step_s": 0.0}
+
+    # --- messages --------------------------------------------------------------------------------------
+
+    def _pump(self, timeout_s: float) -> None:
+        """Handle whatever arrives within timeout_s (at least one message if any comes)."""
+        m = self.bus.get(timeout_s)
+        while m is not None:
+            self._handle(m)
+            m = self.bus.get(0.0)
+
+    def _handle(self, m) -> None:
+        robot = keys.robot_of(m.key)
+        if m.kind in ("alive", "gone"):
+            if robot is not None and robot < self.n:
+                was = self.alive[robot]
+                self.alive[robot] = m.kind == "alive"
+                self.ever_alive[robot] |= self.alive[robot]
+                if was and not self.alive[robot] and self.world.tick >= 0 and self.started_wall is not None:
+                    self.files.event("robot_lost", max(self.world.tick, 0), robot=robot)
+            return
+        if robot is None or robot >= self.n:
+            return
+        if m.key.endswith("/action"):
+            cmd = decode_action(m.payload, robot, self.n)
+            if isinstance(cmd, Rejected):
+                self.invalid[cmd.reason] = self.invalid.get(cmd.reason, 0) + 1
+            else:
+                self.actions[robot] = cmd
+        elif m.key.endswith("/report"):
+            report = decode_report(m.payload, robot, self.n, self.world.grid.nx * self.world.grid.ny)
+            if isinstance(report, Rejected):
+                self.invalid[report.reason] = self.invalid.get(report.reason, 0) + 1
+            else:
+                self.reports[robot] = report
+
+    def _publish(self, frame: SensorFrame, robots, final: bool = False) -> None:
+        for i in robots:
+            r = frame.for_robot(int(i))
+            bundle = SensorBundle(int(i), int(frame.tick), float(frame.time_s), r["lidar_m"], r["odom_pose"],
+                                  r["odom_delta"], float(r["gyro_radps"]), r["accel_mps2"], r["box_visible"],
+                                  r["box_range_m"], r["box_bearing_rad"], final)
+            self.bus.put(keys.sensors(self.run_id, int(i)), encode_sensors(bundle))
+
+    # --- the run ---------------------------------------------------------------------------------------
+
+    def wait_for_robots(self) -> None:
+        deadline = time.monotonic() + self.cfg.fleet.startup_timeout_s
+        while not self.alive.all():
+            if time.monotonic() > deadline:
+                missing = np.flatnonzero(~self.alive).tolist()
+                raise TimeoutError(f"robots {missing} did not come up within {self.cfg.fleet.startup_timeout_s} s")
+            self._pump(0.05)
+
+    def run(self, steps: int) -> dict:
+        cfg = self.cfg
+        frame = self.world.reset(cfg.seed)
+        self.started_wall = time.perf_counter()
+        print(f"STARTED {json.dumps({'tick': 0})}", flush=True)
+        self.files.event("episode_started", 0, seed=cfg.seed, topology=self.topology.name, mode=cfg.fleet.mode,
+                         robot_poses=self.world.robot_poses(), box_poses=self.world.box_poses())
+        last = np.full(self.n, STOP, dtype=np.int64)
+        period = cfg.world.ctrl_dt_s / cfg.fleet.rtf
+        for _ in range(steps):
+            tick = self.world.tick
+            live = np.flatnonzero(self.alive)
+            t0 = time.perf_counter()
+            self._publish(frame, live)
+            t1 = time.perf_counter()
+            if cfg.fleet.mode == "lockstep":
+                acts = self._collect_lockstep(frame, tick, last)
+            else:
+                acts = self._collect_realtime(tick, last, self.started_wall + (tick + 1) * period)
+            t2 = time.perf_counter()
+            acts[~self.alive] = STOP
+            last = acts
+            self.files.trajectory(tick, self.world.robot_poses(), self.world.robot_velocities(), acts)
+            result = self.world.step(acts)
+            self.timing["publish_s"] += t1 - t0
+            self.timing["wait_s"] += t2 - t1
+            self.timing["step_s"] += time.perf_counter() - t2
+            frame = result.sensors
+            for event in result.events:
+                self.files.event(**event)
+            if self.world.tick % cfg.fleet.progress_every_ticks == 0 or self.world.done:
+                self._progress()
+            if self.world.tick % METRICS_EVERY_TICKS == 0:
+                self.files.write_metrics(self._partial_metrics())
+            if self.world.done:
+                break
+        return self._finish(frame)
+
+    def _collect_lockstep(self, frame: SensorFrame, tick: int, last: np.ndarray) -> np.ndarray:
+        fleet = self.cfg.fleet
+        acts = last.copy()
+        start = time.monotonic()
+        resend_at = start + fleet.resend_s
+        while True:
+            pending = [i for i in np.flatnonzero(self.alive) if self._action_for(i, tick) is None]
+            if not pending:
+                break
+            now = time.monotonic()
+            if now - start > fleet.action_timeout_s:
+                for i in pending:
+                    self.misses[i] += 1
+                    self.files.event("action_missing", tick, robot=int(i))
+                break
+            if now >= resend_at:  # a sensor bundle may have gone out before the robot's subscription landed
+                self._publish(frame, pending)
+                resend_at = now + fleet.resend_s
+            self._pump(0.02)
+        for i in np.flatnonzero(self.alive):
+            cmd = self._action_for(i, tick)
+            if cmd is not None:
+                acts[i] = cmd.action
+        return acts
+
+    def _collect_realtime(self, tick: int, last: np.ndarray, deadline: float) -> np.ndarray:
+        acts = last.copy()
+        while time.perf_counter() < deadline:
+            self._pump(min(0.005, max(0.0, deadline - time.perf_counter())))
+        for i in np.flatnonzero(self.alive):
+            cmd = self._action_for(i, tick)
+            if cmd is None:
+                self.misses[i] += 1
+            else:
+                acts[i] = cmd.action
+        return acts
+
+    def _action_for(self, i: int, tick: int) -> ActionCommand | None:
+        cmd = self.actions.get(int(i))
+        return cmd if cmd is not None and cmd.tick == tick else None
+
+    def _progress(self) -> None:
+        wall = time.perf_counter() - self.started_wall
+        out_degree = self.topology.adjacency[:, self.alive].sum()
+        line = {"tick": self.world.tick, "sim_time_s": round(self.world.time_s, 3), "wall_s": round(wall, 3),
+                "delivered": int(self.world.delivered.sum()), "alive": int(self.alive.sum()),
+                "messages_per_s": round(float(out_degree) * self.world.tick / wall, 1) if wall > 0 else 0.0,
+                "missed": int(self.misses.sum())}
+        print(f"PROGRESS {json.dumps(line)}", flush=True)
+
+    def _partial_metrics(self) -> dict:
+        return {"tick": self.world.tick, "sim_time_s": self.world.time_s, "partial": True,
+                "transport": int(self.world.delivered.sum()),
+                "delivered_boxes": [c for c, d in zip(self.world.box_colours, self.world.delivered, strict=True)
+                                    if d],
+                "missed_ticks_per_robot": self.misses.tolist(), "alive": np.flatnonzero(self.alive).tolist()}
+
+    def _finish(self, frame: SensorFrame) -> dict:
+        """Final frame to every live robot, their reports, the metrics."""
+        live = np.flatnonzero(self.alive)
+        self._publish(frame, live, final=True)
+        deadline = time.monotonic() + self.cfg.fleet.report_timeout_s
+        resend_at = time.monotonic() + 1.0
+        while any(int(i) not in self.reports for i in np.flatnonzero(self.alive)):
+            if time.monotonic() > deadline:
+                break
+            if time.monotonic() > resend_at:
+                self._publish(frame, [i for i in np.flatnonzero(self.alive) if int(i) not in self.reports], True)
+                resend_at = time.monotonic() + 1.0
+            self._pump(0.05)
+        wall = time.perf_counter() - self.started_wall
+        self.bus.put(keys.world(self.run_id, "status"), json.dumps({"state": "done", "tick": self.world.tick}).encode())
+        metrics = self.metrics() | {
+            "mode": self.cfg.fleet.mode, "rtf": self.cfg.fleet.rtf, "wall_time_s": round(wall, 4),
+            "real_time_factor": round(self.world.time_s / wall, 2) if wall > 0 else None,
+            "missed_deadlines": int(self.misses.sum()), "missed_ticks_per_robot": self.misses.tolist(),
+            "terminated": bool(self.world.delivered.all()), "reports_missing": sorted(
+                int(i) for i in np.flatnonzero(self.ever_alive) if int(i) not in self.reports),
+            "invalid_at_world": dict(self.invalid),
+            "world_ms_per_tick": {k.removesuffix("_s"): round(v / max(self.world.tick, 1) * 1e3, 4)
+                                  for k, v in self.timing.items()},
+        }
+        self.files.write_metrics(metrics)
+        return metrics
+
+    def metrics(self) -> dict:
+        """fleet_metrics from the robots' reports: their maps, and the ledger joined from both ends (what
+        each robot sent, what each received)."""
+        n, n_cells = self.n, self.world.grid.nx * self.world.grid.ny
+        ledger = MessageLedger(n)
+        logodds = np.zeros((n, n_cells), dtype=np.float32)
+        rejected: dict[str, int] = {}
+        for i, r in self.reports.items():
+            logodds[i] = r.logodds
+            ledger.delivered[:, i], ledger.dropped_fault[:, i] = r.received[:, 0], r.received[:, 1]
+            ledger.dropped_invalid[:, i], ledger.bytes_delivered[:, i] = r.received[:, 2], r.received[:, 3]
+            ledger.sent[i, :], ledger.bytes_sent[i, :] = r.sent[:, 0], r.sent[:, 1]
+            for reason, count in r.rejected.items():
+                rejected[reason] = rejected.get(reason, 0) + count
+        reported = np.zeros(n, dtype=bool)
+        reported[list(self.reports)] = True
+        return fleet_metrics(
+            self.cfg, tick=self.world.tick, seed=self.cfg.seed, topology=self.topology.name,
+            box_colours=self.world.box_colours, delivered=self.world.delivered, logodds=logodds,
+            ground_truth=self.world.ground_truth_map, ledger=ledger, rejected=rejected, alive=reported,
+            adjacency=self.topology.adjacency,
+        )
+
+    def close(self) -> None:
+        self.files.close()
+        report_resources("world")
+        self.bus.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="zenfleet world", description=__doc__)
+    parser.add_argument("--config", required=True, help="the run's resolved config (RUN/config.toml)")
+    parser.add_argument("--credentials", required=True, help="RUN/zenoh/credentials/world.json")
+    parser.add_argument("--run-dir", required=True, help="the run folder to write into")
+    parser.add_argument("--connect", help="router endpoint, e.g. tcp/10.0.0.5:7447 (default: from credentials)")
+    parser.add_argument("--steps", type=int, help="control steps (default: world.episode_steps)")
+    args = parser.parse_args(argv)
+    name_process("zf-world")
+    try:
+        cfg = load_config(args.config)
+        creds = read_credentials(args.credentials)
+    except (ConfigError, ValueError) as exc:
+        print(f"zenfleet world: {exc}", file=sys.stderr)
+        return 2
+
+    def stop(signum, frame):
+        raise Stop(f"signal {signum}")
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    server = WorldServer(cfg, creds, Path(args.run_dir), args.connect)
+    print("READY world", flush=True)
+    try:
+        server.wait_for_robots()
+        metrics = server.run(args.steps or cfg.world.episode_steps)
+        print(f"DONE {json.dumps({'tick': metrics['tick'], 'ledger_ok': metrics['ledger_ok']})}", flush=True)
+        return 0
+    except Stop:
+        server.files.write_metrics(server._partial_metrics() | {"interrupted": True})
+        return 130
+    except TimeoutError as exc:
+        print(f"zenfleet world: {exc}", file=sys.stderr)
+        return 3
+    finally:
+        server.close()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
