@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/zenfleet sim
+	$(BIN)/zenfleet run
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -m "not slow" -q
@@ -26,6 +26,7 @@ test-all: test test-slow
 bench: $(STAMP)
 	$(BIN)/python bench/world_step.py
 	$(BIN)/python bench/episode_inprocess.py
+	$(BIN)/python bench/fleet_episode.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check zenfleet tests bench

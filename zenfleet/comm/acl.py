@@ -5,7 +5,8 @@ router: ingress = from that client into the router, egress = from the router to 
   - may put only its own message, action and report keys;
   - may subscribe only to its own sensor key, its in-neighbours' message keys (A[i, j] = 1), world/** and
     control/** (it may read control messages, never send them);
-  - is forwarded exactly those (egress put) - the real enforcement point;
+  - is forwarded exactly those (egress put). Either layer alone enforces the graph (the security tests widen
+    each in turn); a subscription no single rule wholly covers is refused whole, silently;
   - learns that subscribers exist for its own keys (egress declare_subscriber: without it delivery is erratic);
   - declares its own liveliness token and watches its neighbours' (in and out) and the world's.
 A directed link j -> i is open exactly when j may put comm/j and i is forwarded comm/j.

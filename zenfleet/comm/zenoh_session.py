@@ -8,7 +8,7 @@ from __future__ import annotations
 import json
 import queue
 import threading
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import zenoh
 
@@ -51,8 +51,7 @@ def to_zenoh(cfg: dict) -> zenoh.Config:
     return zenoh.Config.from_json5(json.dumps(cfg))
 
 
-@dataclass(frozen=True)
-class Message:
+class Message(NamedTuple):
     """A sample as the processes see it: kind is "put", "delete" (data) or "alive", "gone" (liveliness)."""
 
     key: str
@@ -65,7 +64,8 @@ class Bus:
 
     def __init__(self, cfg: dict):
         self.session = zenoh.open(to_zenoh(cfg))
-        self.inbox: queue.Queue[Message] = queue.Queue()
+        # SimpleQueue: the callbacks run on zenoh's threads and hold the GIL while they put; keep them short.
+        self.inbox: queue.SimpleQueue[Message] = queue.SimpleQueue()
         self._handles: list = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()
@@ -75,9 +75,11 @@ class Bus:
         otherwise reach its own subscribers without passing the router (and its ACL)."""
         origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
 
+        put, delete = zenoh.SampleKind.PUT, "delete"
+
         def on_sample(sample: zenoh.Sample) -> None:
-            kind = "put" if sample.kind == zenoh.SampleKind.PUT else "delete"
-            self.inbox.put(Message(str(sample.key_expr), bytes(sample.payload.to_bytes()), kind))
+            self.inbox.put(Message(str(sample.key_expr), sample.payload.to_bytes(),
+                                   "put" if sample.kind == put else delete))
 
         self._handles.append(self.session.declare_subscriber(key_expr, on_sample, allowed_origin=origin))
 

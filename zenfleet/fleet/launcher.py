@@ -35,7 +35,27 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--rtf", type=float, help="real-time factor for --mode realtime (= --set fleet.rtf=...)")
     parser.add_argument("--backend", choices=("numpy", "torch"), help="policy inference in robot processes")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
+    parser.add_argument("--listen", metavar="ENDPOINT",
+                        help="router endpoint (default tcp/127.0.0.1:<free port>); e.g. tcp/0.0.0.0:7447 to take "
+                             "robots from other hosts")
+    parser.add_argument("--external", metavar="IDS", default="",
+                        help="robot ids started elsewhere (e.g. 5-9 or 3,7): the launcher writes their credentials "
+                             "and waits for them to join instead of starting them")
     return parser
+
+
+def parse_ids(text: str, n: int) -> list[int]:
+    """'5-9' or '3,7' or '' -> robot ids; ConfigError (naming --external) for ids outside 0..n-1."""
+    ids: set[int] = set()
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        lo, _, hi = part.partition("-")
+        if not lo.isdigit() or (hi and not hi.isdigit()):
+            raise ConfigError("--external", f"not a robot id or range: {part!r}")
+        ids.update(range(int(lo), int(hi or lo) + 1))
+    bad = sorted(i for i in ids if i >= n)
+    if bad:
+        raise ConfigError("--external", f"robots {bad} are not in this fleet of {n}")
+    return sorted(ids)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = resolve_config(args, extra)
         topology = build_topology(cfg.topology, cfg.world.n_robots)
+        external = parse_ids(args.external, cfg.world.n_robots)
     except ConfigError as exc:
         return report_config_error(parser.prog, exc)
     run_id = args.run_id or (Path(args.out).name if args.out else new_run_id("run", cfg.seed))
@@ -57,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
 
         policy_path = (run_dir / "policy" / "init.npz").resolve()
         cfg = load_config(args.config, [*args.overrides, *extra, f"policy.path={json.dumps(str(policy_path))}"])
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = args.listen or f"tcp/127.0.0.1:{free_port()}"
     interrupt_on_sigterm()
     try:
         record = RunRecord("run", cfg, ["run", *(argv if argv is not None else sys.argv[1:])], path=run_dir,
@@ -68,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if fresh_policy:
         _write_fresh_policy(cfg, Path(cfg.policy.path))
-    return Launch(cfg, record, topology, endpoint, quiet=args.quiet).run(json_out=args.json)
+    return Launch(cfg, record, topology, endpoint, quiet=args.quiet, external=external).run(json_out=args.json)
 
 
 def _write_fresh_policy(cfg: Config, path: Path) -> None:
@@ -82,8 +103,10 @@ def _write_fresh_policy(cfg: Config, path: Path) -> None:
 
 
 class Launch:
-    def __init__(self, cfg: Config, record: RunRecord, topology, endpoint: str, quiet: bool = False):
+    def __init__(self, cfg: Config, record: RunRecord, topology, endpoint: str, quiet: bool = False,
+                 external: list[int] = ()):
         self.cfg = cfg
+        self.external = list(external)
         self.record = record
         self.topology = topology
         self.endpoint = endpoint
@@ -114,8 +137,14 @@ class Launch:
             self.children.wait_ready(["world"], cfg.fleet.startup_timeout_s)
             for i in range(n):
                 name = robot_subject(i)
+                if i in self.external:
+                    continue
                 self.children.spawn(name, ["robot", "--id", str(i), "--config", config_path,
                                            "--credentials", str(files[name])])
+            if self.external:
+                print(f"zenfleet run: waiting for external robots {self.external}; on their hosts run\n  zenfleet "
+                      f"robot --id ID --config {config_path} --credentials {files[robot_subject(0)].parent}/"
+                      f"robot_ID.json --connect tcp/<this host>:<port of {self.endpoint}>", file=sys.stderr)
             self.record.update_manifest(processes={name: c.pid for name, c in self.children.children.items()})
             world_code = self._watch(started)
             if world_code != 0:

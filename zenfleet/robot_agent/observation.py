@@ -25,6 +25,7 @@ knows the others only through communication (and whatever its LiDAR happens to h
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,12 +79,16 @@ OBS_LOW = np.concatenate([np.full(f.size, f.low) for f in LAYOUT])
 OBS_HIGH = np.concatenate([np.full(f.size, f.high) for f in LAYOUT])
 
 
+@functools.cache
+def _sector_order(n_beams: int) -> tuple[np.ndarray, np.ndarray]:
+    sector = np.floor(((np.arange(n_beams) + 0.5 * n_beams / N_SECTORS) % n_beams) / (n_beams / N_SECTORS))
+    order = np.argsort(sector.astype(int), kind="stable")
+    return order, np.searchsorted(sector[order], np.arange(N_SECTORS))
+
+
 def lidar_sectors(lidar_m: np.ndarray, max_range_m: float) -> np.ndarray:
     """(R, 24) minimum range per sector; sector s is centred on beam direction s * 15 degrees."""
-    n = lidar_m.shape[1]
-    sector = np.floor(((np.arange(n) + 0.5 * n / N_SECTORS) % n) / (n / N_SECTORS)).astype(int)
-    order = np.argsort(sector, kind="stable")
-    starts = np.searchsorted(sector[order], np.arange(N_SECTORS))
+    order, starts = _sector_order(lidar_m.shape[1])
     return np.minimum.reduceat(lidar_m[:, order], starts, axis=1) / max_range_m
 
 
@@ -93,9 +98,11 @@ def relative(poses: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return np.hypot(d[..., 0], d[..., 1]), np.arctan2(d[..., 1], d[..., 0]) - poses[:, None, 2]
 
 
+_PATCH_X, _PATCH_Y = (a.ravel() for a in np.meshgrid(PATCH_OFFSETS_M, PATCH_OFFSETS_M, indexing="ij"))
+
+
 def patch_points(poses: np.ndarray) -> np.ndarray:
     """(R, 16, 2) map sample points on a robot-aligned 4 x 4 grid around each robot."""
-    fx, fy = np.meshgrid(PATCH_OFFSETS_M, PATCH_OFFSETS_M, indexing="ij")
-    fx, fy = fx.ravel(), fy.ravel()
+    fx, fy = _PATCH_X, _PATCH_Y
     c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
     return np.stack([poses[:, 0:1] + c * fx - s * fy, poses[:, 1:2] + s * fx + c * fy], axis=-1)

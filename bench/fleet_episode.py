@@ -1,0 +1,87 @@
+"""The distributed fleet against its in-process twin: a 10-robot MH lockstep episode over Zenoh with ACL.
+
+Prints one JSON object: the fleet's episode wall time and ticks/s, launch-to-first-tick, resident memory
+per robot process, the twin's wall time for the same config and the ratio, and a real-time run at 1x with
+its missed deadlines. Usage: python bench/fleet_episode.py [--seconds 300] [--realtime-seconds 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def zenfleet(*args: str) -> tuple[dict, float]:
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-m", "zenfleet", *args], capture_output=True, text=True, cwd=REPO)
+    wall = time.perf_counter() - t0
+    if out.returncode != 0:
+        raise SystemExit(f"zenfleet {' '.join(args)} failed ({out.returncode}):\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout), wall
+
+
+def resources(run_dir: Path) -> dict[str, dict]:
+    """The RESOURCES line each process wrote into its log."""
+    out = {}
+    for log in (run_dir / "logs").glob("*.log"):
+        for line in log.read_text().splitlines():
+            if line.startswith("RESOURCES "):
+                rec = json.loads(line.split(" ", 1)[1])
+                out[rec["process"]] = rec
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--seconds", type=float, default=300.0)
+    parser.add_argument("--realtime-seconds", type=float, default=30.0)
+    parser.add_argument("--topology", default="mh")
+    args = parser.parse_args()
+    common = ["--seconds", str(args.seconds), "--topology", args.topology, "--json"]
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        fleet, fleet_total = zenfleet("run", *common, "--quiet", "--out", str(tmp / "fleet"))
+        twin, twin_total = zenfleet("sim", *common, "--out", str(tmp / "twin"))
+        realtime, _ = zenfleet("run", "--seconds", str(args.realtime_seconds), "--topology", args.topology,
+                               "--mode", "realtime", "--rtf", "1", "--json", "--quiet", "--out", str(tmp / "rt"))
+        res = resources(tmp / "fleet")
+        same = (tmp / "fleet" / "trajectory.csv").read_bytes() == (tmp / "twin" / "trajectory.csv").read_bytes()
+    robots = [r for name, r in res.items() if name.startswith("robot_")]
+    ticks = fleet["tick"]
+    result = {
+        "machine": f"{platform.machine()}, {os.cpu_count()} cpus",
+        "ticks": ticks,
+        "fleet_episode_s": round(fleet["wall_time_s"], 3),
+        "fleet_ticks_per_s": round(ticks / fleet["wall_time_s"], 1),
+        "fleet_launcher_total_s": round(fleet_total, 3),
+        "startup_s": fleet["startup_s"],
+        "inprocess_episode_s": round(twin["wall_time_s"], 3),
+        "ratio": round(fleet["wall_time_s"] / twin["wall_time_s"], 3),
+        "same_trajectory_as_twin": same,
+        "robot_rss_mb_max": max(r["rss_mb"] for r in robots),
+        "robot_peak_rss_mb_max": max(r["peak_rss_mb"] for r in robots),
+        "robot_cpu_s_mean": round(sum(r["cpu_user_s"] + r["cpu_system_s"] for r in robots) / len(robots), 3),
+        "world_cpu_s": round(res["world"]["cpu_user_s"] + res["world"]["cpu_system_s"], 3),
+        "router_cpu_s": round(res["router"]["cpu_user_s"] + res["router"]["cpu_system_s"], 3),
+        "world_ms_per_tick": fleet["world_ms_per_tick"],
+        "realtime_seconds": args.realtime_seconds,
+        "realtime_missed_deadlines": realtime["missed_deadlines"],
+        "realtime_wall_s": realtime["wall_time_s"],
+        "targets": {"fleet_episode_s": 20.0, "startup_s": 3.0, "robot_rss_mb_max": 80.0, "ratio": 2.0,
+                    "realtime_missed_deadlines": 0},
+    }
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,228 @@
+"""System tests of `zenfleet run`: real router, world and robot processes; the run folder; stopping and
+crashing; determinism against the in-process twin."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def zenfleet(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "zenfleet", *args], capture_output=True, text=True, cwd=REPO,
+                          timeout=timeout)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie (exited, not reaped) is not alive
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+def _wait_for(predicate, timeout_s: float, what: str, proc: subprocess.Popen | None = None) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"launcher exited ({proc.returncode}) while waiting for {what}")
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.05)
+
+
+def _started(run: Path) -> bool:
+    try:
+        return any(json.loads(line)["kind"] == "fleet_started" for line in (run / "events.jsonl").open())
+    except (OSError, ValueError):
+        return False
+
+
+class Launch:
+    """`zenfleet run` in the background, in its own process group, always torn down."""
+
+    def __init__(self, run: Path, *args: str):
+        self.run = run
+        self.proc = subprocess.Popen([sys.executable, "-m", "zenfleet", "run", "--out", str(run), "--quiet", *args],
+                                     cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     start_new_session=True)
+
+    def manifest(self) -> dict:
+        return json.loads((self.run / "manifest.json").read_text())
+
+    def wait_started(self, timeout_s: float = 60) -> dict:
+        _wait_for(lambda: _started(self.run), timeout_s, "the fleet to start", self.proc)
+        return self.manifest()["processes"]
+
+    def __enter__(self) -> Launch:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        self.proc.communicate(timeout=30)
+        for pid in self.manifest().get("processes", {}).values():
+            if _alive(pid):
+                os.killpg(pid, signal.SIGKILL)
+
+
+def test_run_writes_the_run_folder_and_audit_trail(tmp_path):
+    run = tmp_path / "fleet"
+    out = zenfleet("run", "--seconds", "6", "--out", str(run), "--quiet", "--set", "world.n_robots=4",
+                   "--topology", "ring")
+    assert out.returncode == 0, out.stderr
+    assert "transport" in out.stdout and "robot processes" in out.stdout
+    manifest = json.loads((run / "manifest.json").read_text())
+    assert manifest["status"] == "completed" and manifest["mode"] == "lockstep" and manifest["cpu_flags"]
+    assert manifest["router_endpoint"].startswith("tcp/127.0.0.1:")
+    assert set(manifest["processes"]) == {"router", "world", "robot_00", "robot_01", "robot_02", "robot_03"}
+    router = json.loads((run / "zenoh" / "router.json5").read_text())
+    assert router["listen"]["endpoints"] == [manifest["router_endpoint"]]
+    assert router["access_control"]["default_permission"] == "deny"
+    for subject in ("robot_00", "robot_01", "robot_02", "robot_03", "world", "operator"):
+        path = run / "zenoh" / "credentials" / f"{subject}.json"
+        creds = json.loads(path.read_text())
+        assert creds["user"] == subject and creds["connect"] == manifest["router_endpoint"] and creds["password"]
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert stat.S_IMODE((run / "zenoh" / "router.json5").stat().st_mode) == 0o600
+    assert stat.S_IMODE((run / "zenoh" / "passwords.txt").stat().st_mode) == 0o600
+    for name in manifest["processes"]:
+        assert (run / "logs" / f"{name}.log").stat().st_size > 0
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["tick"] == 30 and metrics["ledger_ok"] and metrics["messages"]["sent"] == 30 * 4 * 2
+    assert metrics["energy_j"] == pytest.approx(0.01 * metrics["messages"]["delivered"])
+    assert metrics["missed_deadlines"] == 0 and metrics["reports_missing"] == []
+    rows = (run / "trajectory.csv").read_text().splitlines()
+    assert len(rows) == 1 + 30 * 4
+    events = [json.loads(line) for line in (run / "events.jsonl").read_text().splitlines()]
+    assert {"episode_started", "fleet_started", "run_finished"} <= {e["kind"] for e in events}
+    assert all("tick" in e for e in events)
+    assert not any(_alive(pid) for pid in manifest["processes"].values())
+
+
+def test_processes_carry_their_names(tmp_path):
+    with Launch(tmp_path / "r", "--seconds", "20", "--set", "world.n_robots=3") as launch:
+        pids = launch.wait_started()
+        assert Path(f"/proc/{pids['robot_02']}/comm").read_text().strip() == "zf-robot-2"
+        assert Path(f"/proc/{pids['world']}/comm").read_text().strip() == "zf-world"
+        cmdline = Path(f"/proc/{pids['robot_01']}/cmdline").read_bytes().split(b"\0")
+        assert b"--id" in cmdline and cmdline[cmdline.index(b"--id") + 1] == b"1"
+        os.killpg(launch.proc.pid, signal.SIGINT)
+        launch.proc.wait(60)
+
+
+def _finish(launch: Launch) -> tuple[int, dict]:
+    code = launch.proc.wait(90)
+    return code, launch.manifest()
+
+
+@pytest.mark.slow
+def test_ctrl_c_ends_the_run_cleanly_with_partial_results(tmp_path):
+    with Launch(tmp_path / "r", "--seconds", "2000", "--set", "world.n_robots=3") as launch:
+        pids = launch.wait_started()
+        _wait_for(lambda: (launch.run / "metrics.json").exists(), 60, "partial metrics", launch.proc)
+        os.kill(launch.proc.pid, signal.SIGINT)
+        code, manifest = _finish(launch)
+    assert code == 130 and manifest["status"] == "interrupted"
+    metrics = json.loads((launch.run / "metrics.json").read_text())
+    assert metrics["tick"] >= 50
+    assert not any(_alive(pid) for pid in pids.values())
+
+
+@pytest.mark.slow
+def test_a_crashed_robot_ends_the_run_as_failed(tmp_path):
+    with Launch(tmp_path / "r", "--seconds", "2000", "--set", "world.n_robots=3") as launch:
+        pids = launch.wait_started()
+        os.kill(pids["robot_01"], signal.SIGKILL)
+        code, manifest = _finish(launch)
+    assert code != 0 and manifest["status"] == "failed" and "robot_01" in manifest["error"]
+    assert (launch.run / "metrics.json").exists() and (launch.run / "trajectory.csv").exists()
+    assert not any(_alive(pid) for pid in pids.values())
+
+
+@pytest.mark.slow
+def test_robots_leave_within_2_s_when_the_world_disappears(tmp_path):
+    with Launch(tmp_path / "r", "--seconds", "2000", "--set", "world.n_robots=3") as launch:
+        pids = launch.wait_started()
+        killed = time.monotonic()
+        os.kill(pids["world"], signal.SIGKILL)
+        robots = [pids[f"robot_0{i}"] for i in range(3)]
+        _wait_for(lambda: not any(_alive(p) for p in robots), 10, "robots to exit")
+        elapsed = time.monotonic() - killed
+        code, manifest = _finish(launch)
+    assert elapsed < 2.0, elapsed
+    assert code != 0 and manifest["status"] == "failed"
+    for i in range(3):
+        assert "the world is gone" in (launch.run / "logs" / f"robot_0{i}.log").read_text()
+
+
+@pytest.mark.slow
+def test_realtime_mode_counts_a_late_robots_missed_deadlines(tmp_path):
+    with Launch(tmp_path / "r", "--mode", "realtime", "--rtf", "2", "--seconds", "12",
+                "--set", "world.n_robots=3") as launch:
+        pids = launch.wait_started()
+        os.kill(pids["robot_02"], signal.SIGSTOP)
+        time.sleep(0.6)  # the scenario: robot 2 hangs for 0.6 s (shorter than its 1 s lease)
+        os.kill(pids["robot_02"], signal.SIGCONT)
+        code, manifest = _finish(launch)
+    assert code == 0, launch.proc.stderr
+    metrics = json.loads((launch.run / "metrics.json").read_text())
+    assert metrics["mode"] == "realtime" and metrics["tick"] == 60
+    assert metrics["missed_ticks_per_robot"][2] >= 2  # 0.6 s at 2x real time covers ~6 ticks of 0.1 s
+    assert metrics["missed_deadlines"] == sum(metrics["missed_ticks_per_robot"])
+
+
+def _hash(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("topology", ["fc", "mh"])
+def test_the_distributed_run_matches_the_in_process_twin(tmp_path, topology):
+    args = ["--seconds", "40", "--topology", topology, "--seed", "11", "--json"]
+    twin = zenfleet("sim", *args, "--out", str(tmp_path / "sim"))
+    fleet = zenfleet("run", *args, "--quiet", "--out", str(tmp_path / "run"))
+    assert twin.returncode == 0 and fleet.returncode == 0, fleet.stderr
+    assert _hash(tmp_path / "sim" / "trajectory.csv") == _hash(tmp_path / "run" / "trajectory.csv")
+    a, b = json.loads(twin.stdout), json.loads(fleet.stdout)
+    assert a["tick"] == b["tick"] == 200
+    for key in ("transport", "map_accuracy", "map_accuracy_per_robot", "energy_j", "score", "messages"):
+        assert a[key] == b[key], key
+
+
+@pytest.mark.slow
+def test_a_robot_started_by_hand_joins_the_run(tmp_path):
+    """The multi-host workflow on one host: the launcher leaves robot 2 to be started elsewhere."""
+    run = tmp_path / "r"
+    with Launch(run, "--seconds", "6", "--set", "world.n_robots=3", "--external", "2") as launch:
+        _wait_for(lambda: (run / "zenoh" / "credentials" / "robot_02.json").exists(), 60, "credentials", launch.proc)
+        _wait_for(lambda: (run / "logs" / "world.log").exists() and "READY" in (run / "logs" / "world.log").read_text(),
+                  60, "the world", launch.proc)
+        endpoint = launch.manifest()["router_endpoint"]
+        robot = subprocess.Popen(
+            [sys.executable, "-m", "zenfleet", "robot", "--id", "2", "--config", str(run / "config.toml"),
+             "--credentials", str(run / "zenoh" / "credentials" / "robot_02.json"), "--connect", endpoint],
+            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+        try:
+            code, manifest = _finish(launch)
+            robot.wait(30)
+        finally:
+            if robot.poll() is None:
+                os.killpg(robot.pid, signal.SIGKILL)
+                robot.wait()
+    assert code == 0 and manifest["status"] == "completed"
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["tick"] == 30 and metrics["reports_missing"] == [] and metrics["ledger_ok"]
+    assert robot.returncode == 0
