@@ -27,6 +27,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/world_step.py
 	$(BIN)/python bench/episode_inprocess.py
 	$(BIN)/python bench/fleet_episode.py
+	$(BIN)/python bench/faults.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check zenfleet tests bench

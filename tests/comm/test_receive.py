@@ -72,18 +72,18 @@ def test_ledger_accounts_for_every_message(evs):
         path.sent(s, r, len(payload))
         sent[s, r] += 1
         bytes_sent[s, r] += len(payload)
-        got = path.arrive(s, r, t, payload)
-        if _drops(s, r, t):
-            fault[s, r] += 1
-            assert got is None
-        elif kind == "valid":
-            delivered[s, r] += 1
-            bytes_delivered[s, r] += len(payload)
-            assert isinstance(got, RobotMessage) and got.sender == s and got.tick == t
-        else:
+        got = path.arrive(s, r, payload)
+        if kind != "valid":  # invalid payloads cannot name their tick: counted as invalid, never as faults
             invalid[s, r] += 1
             rejected[r][kind] += 1
             assert got is None
+        elif _drops(s, r, t):  # the link faults see the message's own tick
+            fault[s, r] += 1
+            assert got is None
+        else:
+            delivered[s, r] += 1
+            bytes_delivered[s, r] += len(payload)
+            assert isinstance(got, RobotMessage) and got.sender == s and got.tick == t
     led = path.ledger
     assert led.check() and led.violations() == []
     np.testing.assert_array_equal(led.sent, sent)
@@ -113,18 +113,18 @@ def test_concrete_link_counts_and_energy():
               (1, 2, valid(0)), (3, 2, b"\xc1"), (3, 1, INVALID["out_of_range"](3)), (4, 1, valid(4))]
     for s, r, payload in script:
         path.sent(s, r, len(payload))
-        path.arrive(s, r, 9, payload)
+        path.arrive(s, r, payload)
     led = path.ledger
     assert led.check()
     assert led.sent[0, 1] == 2 and led.delivered[0, 1] == 2
-    assert led.sent[0, 2] == 2 and led.dropped_fault[0, 2] == 2 and led.dropped_invalid[0, 2] == 0
+    assert led.sent[0, 2] == 2 and led.dropped_fault[0, 2] == 1 and led.dropped_invalid[0, 2] == 1
     assert led.delivered[1, 2] == 1 and led.dropped_invalid[1, 2] == 1
     assert led.dropped_invalid[3, 2] == 1 and led.dropped_invalid[3, 1] == 1 and led.delivered[4, 1] == 1
     assert led.received_by().tolist() == [0, 3, 1, 0, 0]
     assert path.energy_j.tolist() == [0.0, 0.75, 0.25, 0.0, 0.0]
-    assert path.rejected[2] == Counter({"spoofed": 1, "malformed": 1})
+    assert path.rejected[2] == Counter({"spoofed": 1, "malformed": 2})
     assert path.rejected[1] == Counter({"out_of_range": 1})
-    assert path.rejected_totals() == {"spoofed": 1, "malformed": 1, "out_of_range": 1}
+    assert path.rejected_totals() == {"spoofed": 1, "malformed": 2, "out_of_range": 1}
     assert led.bytes_delivered[0, 1] == 2 * len(valid(0))
 
 
@@ -132,34 +132,25 @@ def test_ledger_detects_an_unaccounted_message():
     path = _path()
     path.sent(1, 3, 10)
     assert not path.ledger.check() and path.ledger.violations() == [(1, 3)]
-    path.arrive(1, 3, 0, valid(1))
+    path.arrive(1, 3, valid(1))
     assert path.ledger.check()
     path.ledger.delivered[2, 0] += 1  # delivered without being sent
     assert path.ledger.violations() == [(2, 0)]
 
 
-def test_fault_drop_happens_before_decoding(monkeypatch):
-    calls = []
-
-    def counting(*args):
-        calls.append(args)
-        return decode_robot_message(*args)
-
-    monkeypatch.setattr(receive, "decode_robot_message", counting)
+def test_faults_see_the_message_tick_and_invalid_payloads_never_reach_them():
     seen = []
     path = _path(lambda s, r, t: seen.append((s, r, t)) or False)
-    payload = b"\xc1 not msgpack"  # would be dropped_invalid if it reached the decoder
-    path.sent(1, 2, len(payload))
-    supplied = []
-    assert path.arrive(1, 2, 17, payload) is None
-    path.sent(1, 2, len(payload))
-    assert path.arrive(1, 2, 18, payload, decode=lambda: supplied.append(1) or Rejected("malformed")) is None
-    assert seen == [(1, 2, 17), (1, 2, 18)]
-    assert calls == [] and supplied == []
+    for payload in (b"\xc1 not msgpack", valid(1, 17), valid(1, 18)):
+        path.sent(1, 2, len(payload))
+        assert path.arrive(1, 2, payload) is None
+    assert seen == [(1, 2, 17), (1, 2, 18)]  # decided by the message's own tick, whatever the arrival time
     led = path.ledger
-    assert led.dropped_fault[1, 2] == 2 and led.dropped_invalid[1, 2] == 0 and led.delivered.sum() == 0
-    assert led.check() and path.rejected_totals() == {} and path.energy_j.sum() == 0.0
-    assert led.bytes_delivered.sum() == 0
+    assert led.dropped_fault[1, 2] == 2 and led.dropped_invalid[1, 2] == 1 and led.delivered.sum() == 0
+    assert led.check() and path.rejected_totals() == {"malformed": 1} and path.energy_j.sum() == 0.0
+    path.sent(1, 2, 5)
+    path.lost_in_flight(1, 2)  # still delayed when the run ended
+    assert led.dropped_fault[1, 2] == 3 and led.check()
 
 
 def test_delivered_payload_is_decoded_with_the_sender_as_owner(monkeypatch):
@@ -172,7 +163,7 @@ def test_delivered_payload_is_decoded_with_the_sender_as_owner(monkeypatch):
     monkeypatch.setattr(receive, "decode_robot_message", counting)
     path = _path()
     path.sent(3, 0, 1)
-    assert path.arrive(3, 0, 0, valid(3)).sender == 3
+    assert path.arrive(3, 0, valid(3)).sender == 3
     assert calls == [(3, LIMITS)]
 
 
@@ -180,10 +171,10 @@ def test_supplied_decode_result_is_used():
     path = _path()
     msg = RobotMessage(2, 5, 0.0, (0.0, 0.0, 0.0))
     path.sent(2, 4, 3)
-    assert path.arrive(2, 4, 5, b"\xc1\xc1\xc1", decode=lambda: msg) is msg  # payload itself not decoded
+    assert path.arrive(2, 4, b"\xc1\xc1\xc1", decoded=msg) is msg  # payload itself not decoded
     assert path.ledger.delivered[2, 4] == 1 and path.ledger.bytes_delivered[2, 4] == 3
     path.sent(2, 4, 3)
-    assert path.arrive(2, 4, 5, valid(2), decode=lambda: Rejected("shape")) is None
+    assert path.arrive(2, 4, valid(2), decoded=Rejected("shape")) is None
     assert path.rejected[4] == Counter({"shape": 1}) and path.energy_j[4] == E
 
 
@@ -207,7 +198,7 @@ def test_local_transport_delivers_along_adjacency_to_the_living(topo, tick):
     path = ReceivePath(MessageLedger(n), limits, E)
     t = LocalTransport(path, a)
     for j in reversed(range(n)):  # publish order does not matter: inboxes come out by sender id
-        t.publish(j, encode_robot_message(RobotMessage(j, tick, 0.0, (float(j), 0.0, 0.0))))
+        t.publish(j, encode_robot_message(RobotMessage(j, tick, 0.0, (float(j), 0.0, 0.0))), alive)
     inbox = t.deliver(tick + 1, alive)
     assert len(inbox) == n
     for i in range(n):
@@ -231,30 +222,48 @@ def test_local_transport_concrete_direction_and_latency():
     path = ReceivePath(MessageLedger(3), MessageLimits(600, 1000, 3, 2), E,
                        lambda s, r, k: filt_calls.append((s, r, k)) or True)
     t = LocalTransport(path, a)
-    t.publish(0, valid(0, 4))
-    t.publish(2, valid(2, 4))
-    t.publish(1, valid(1, 4))  # nobody hears robot 1
-    inbox = t.deliver(5, np.array([True, True, True]))
+    everyone = np.array([True, True, True])
+    t.publish(0, valid(0, 4), everyone)
+    t.publish(2, valid(2, 4), everyone)
+    t.publish(1, valid(1, 4), everyone)  # nobody hears robot 1
+    assert t.deliver(4, everyone) == [[], [], []]  # one tick of latency
+    inbox = t.deliver(5, everyone)
     assert [[m.sender for m in box] for box in inbox] == [[2], [0], [0]]
-    assert sorted(filt_calls) == [(0, 1, 5), (0, 2, 5), (2, 0, 5)]
+    assert sorted(filt_calls) == [(0, 1, 4), (0, 2, 4), (2, 0, 4)]  # the faults see the message tick
     assert path.ledger.sent[1].sum() == 0
-    t.publish(0, valid(0, 5))
-    inbox = t.deliver(6, np.array([True, False, True]))  # robot 1 died
+    t.publish(0, valid(0, 5), np.array([True, False, True]))  # robot 1 died
+    inbox = t.deliver(6, np.array([True, False, True]))
     assert [[m.sender for m in box] for box in inbox] == [[], [], [0]]
     assert path.ledger.sent[0, 1] == 1 and path.ledger.sent[0, 2] == 2
     t.set_adjacency(np.zeros((3, 3), bool))
-    t.publish(0, valid(0, 6))
-    assert t.deliver(7, np.ones(3, bool)) == [[], [], []]
+    t.publish(0, valid(0, 6), everyone)
+    assert t.deliver(7, everyone) == [[], [], []]
     assert path.ledger.totals()["sent"] == 4 and path.ledger.check()
+
+
+def test_local_transport_delays_and_loses_in_flight_at_the_end():
+    a = np.zeros((2, 2), bool)
+    a[1, 0] = True
+    path = ReceivePath(MessageLedger(2), MessageLimits(600, 1000, 2, 2), E)
+    t = LocalTransport(path, a, delay=lambda s, r, k: 2 if k % 2 else 0)
+    both = np.ones(2, bool)
+    for k in range(4):
+        t.publish(0, valid(0, k), both)
+    assert [m.tick for m in t.deliver(1, both)[1]] == [0]
+    assert [m.tick for m in t.deliver(3, both)[1]] == [2]  # tick 1 is due at 4, tick 2 at 3
+    assert [m.tick for m in t.deliver(4, both)[1]] == [1]
+    t.flush()  # tick 3's message was due at 6: lost in flight
+    assert path.ledger.delivered[0, 1] == 3 and path.ledger.dropped_fault[0, 1] == 1 and path.ledger.check()
 
 
 def test_dead_sender_publishes_nothing():
     a = ~np.eye(3, dtype=bool)
     path = ReceivePath(MessageLedger(3), MessageLimits(600, 1000, 3, 2), E)
     t = LocalTransport(path, a)
+    alive = np.array([True, True, False])
     for j in range(3):
-        t.publish(j, valid(j))
-    inbox = t.deliver(1, np.array([True, True, False]))
+        t.publish(j, valid(j), alive)
+    inbox = t.deliver(1, alive)
     assert [[m.sender for m in box] for box in inbox] == [[1], [0], []]
     assert path.ledger.sent[2].sum() == 0 and path.ledger.sent[:, 2].sum() == 0
 
@@ -280,7 +289,7 @@ def test_payload_is_decoded_once_per_sender(decode_counter):
     path = ReceivePath(MessageLedger(n), MessageLimits(600, 1000, n, 2), E)
     t = LocalTransport(path, ~np.eye(n, dtype=bool))
     for j in range(n):
-        t.publish(j, valid(j))
+        t.publish(j, valid(j), np.ones(n, bool))
     inbox = t.deliver(1, np.ones(n, bool))
     assert sorted(decode_counter) == list(range(n))  # 6 decodes for 30 deliveries
     assert [len(box) for box in inbox] == [n - 1] * n
@@ -293,8 +302,8 @@ def test_invalid_payload_decoded_once_and_rejected_at_every_receiver(decode_coun
     n = 4
     path = ReceivePath(MessageLedger(n), MessageLimits(600, 1000, n, 2), E)
     t = LocalTransport(path, ~np.eye(n, dtype=bool))
-    t.publish(0, valid(3))  # robot 0 claims to be robot 3
-    t.publish(1, b"\xc1")
+    t.publish(0, valid(3), np.ones(n, bool))  # robot 0 claims to be robot 3
+    t.publish(1, b"\xc1", np.ones(n, bool))
     inbox = t.deliver(1, np.ones(n, bool))
     assert inbox == [[], [], [], []]
     assert decode_counter == [0, 1]
@@ -303,22 +312,22 @@ def test_invalid_payload_decoded_once_and_rejected_at_every_receiver(decode_coun
     assert path.ledger.dropped_invalid.sum() == 6 and path.ledger.check() and path.energy_j.sum() == 0.0
 
 
-def test_no_decode_when_every_link_is_down(decode_counter):
+def test_every_link_down_drops_valid_messages_as_faults_and_invalid_ones_as_invalid(decode_counter):
     n = 4
     path = ReceivePath(MessageLedger(n), MessageLimits(600, 1000, n, 2), E, lambda s, r, k: False)
     t = LocalTransport(path, ~np.eye(n, dtype=bool))
-    t.publish(0, b"\xc1")
-    t.publish(1, valid(1))
+    t.publish(0, b"\xc1", np.ones(n, bool))
+    t.publish(1, valid(1), np.ones(n, bool))
     assert t.deliver(1, np.ones(n, bool)) == [[], [], [], []]
-    assert decode_counter == []
-    assert path.ledger.dropped_fault.sum() == 6 and path.ledger.dropped_invalid.sum() == 0
+    assert decode_counter == [0, 1]  # decoded once each, to learn their ticks
+    assert path.ledger.dropped_fault.sum() == 3 and path.ledger.dropped_invalid.sum() == 3
     assert path.ledger.check()
 
 
 def test_two_payloads_from_one_sender_are_decoded_separately(decode_counter):
     path = ReceivePath(MessageLedger(2), MessageLimits(600, 1000, 2, 2), E)
     t = LocalTransport(path, np.array([[False, False], [True, False]]))
-    t.publish(0, valid(0, 1))
-    t.publish(0, valid(0, 2))
+    t.publish(0, valid(0, 1), np.ones(2, bool))
+    t.publish(0, valid(0, 2), np.ones(2, bool))
     inbox = t.deliver(3, np.ones(2, bool))
     assert [m.tick for m in inbox[1]] == [1, 2] and decode_counter == [0, 0]

@@ -89,7 +89,7 @@ def _gossip_first_tick(topology: str, observer: int, cell: int, max_ticks: int =
     alive = np.ones(10, dtype=bool)
     for tick in range(max_ticks):
         for i in range(10):
-            transport.publish(i, encode_robot_message(brains.compose(i, tick, tick * 0.2)))
+            transport.publish(i, encode_robot_message(brains.compose(i, tick, tick * 0.2)), alive)
         for i, msgs in enumerate(transport.deliver(tick + 1, alive)):
             for msg in msgs:
                 brains.hear(i, msg)

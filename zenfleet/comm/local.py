@@ -2,53 +2,67 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from zenfleet.comm.messages import Rejected, RobotMessage, decode_robot_message
 from zenfleet.comm.receive import ReceivePath
 
+# (sender, receiver, message tick) -> extra ticks before delivery (LinkFaults.delay)
+DelayFn = Callable[[int, int, int], int]
+
+
+def no_delay(sender: int, receiver: int, tick: int) -> int:
+    return 0
+
 
 class LocalTransport:
-    """Messages published at tick t are delivered at tick t + 1 (one control step of latency, as in the
-    distributed fleet where a robot waits for its neighbours' previous-tick messages).
+    """A message of tick t reaches its receivers at tick t + 1 (+ any fault delay), as in the distributed
+    fleet where a robot takes its neighbours' previous-tick messages before acting.
 
     Robot j's payload goes to every live robot i with A[i, j]; like a Zenoh router forwarding one put to
-    many subscribers, the payload is decoded once and that result handed to each receiver's path."""
+    many subscribers, it is decoded once and the result handed to each receiver's path. Sends are counted
+    on publication; messages still delayed at the end are lost in flight (`flush`)."""
 
-    def __init__(self, path: ReceivePath, adjacency: np.ndarray):
+    def __init__(self, path: ReceivePath, adjacency: np.ndarray, delay: DelayFn = no_delay):
         self.path = path
         self.adjacency = np.asarray(adjacency, dtype=bool)
-        self._outbox: list[tuple[int, bytes]] = []
+        self.delay = delay
+        self._pending: list[tuple[int, int, int, int, bytes, RobotMessage | Rejected]] = []
 
     def set_adjacency(self, adjacency: np.ndarray) -> None:
         self.adjacency = np.asarray(adjacency, dtype=bool)
 
-    def publish(self, sender: int, payload: bytes) -> None:
-        self._outbox.append((sender, payload))
+    def publish(self, sender: int, payload: bytes, alive: np.ndarray) -> None:
+        """`sender` puts `payload` on its key: every live robot that hears it will get it (a dead robot
+        sends nothing)."""
+        if not alive[sender]:
+            return
+        decoded = decode_robot_message(payload, sender, self.path.limits)
+        tick = decoded.tick if isinstance(decoded, RobotMessage) else -1
+        for receiver in np.flatnonzero(self.adjacency[:, sender] & alive):
+            receiver = int(receiver)
+            self.path.sent(sender, receiver, len(payload))
+            due = tick + 1 + (self.delay(sender, receiver, tick) if tick >= 0 else 0)
+            self._pending.append((due, tick, sender, receiver, payload, decoded))
 
     def deliver(self, tick: int, alive: np.ndarray) -> list[list[RobotMessage]]:
-        """Hand last tick's payloads to their receivers; returns each robot's delivered messages by sender id."""
+        """Messages due by `tick`, by receiver, in (message tick, sender) order."""
         inbox: list[list[RobotMessage]] = [[] for _ in range(len(self.adjacency))]
-        outbox, self._outbox = self._outbox, []
-        for sender, payload in sorted(outbox, key=lambda item: item[0]):
-            if not alive[sender]:
+        due = sorted((p for p in self._pending if p[0] <= tick), key=lambda p: (p[1], p[2], p[3]))
+        self._pending = [p for p in self._pending if p[0] > tick]
+        for _, _, sender, receiver, payload, decoded in due:
+            if not alive[receiver]:
+                self.path.lost_in_flight(sender, receiver)
                 continue
-            decode = _decode_once(payload, sender, self.path.limits)
-            for receiver in np.flatnonzero(self.adjacency[:, sender] & alive):
-                receiver = int(receiver)
-                self.path.sent(sender, receiver, len(payload))
-                msg = self.path.arrive(sender, receiver, tick, payload, decode=decode)
-                if msg is not None:
-                    inbox[receiver].append(msg)
+            msg = self.path.arrive(sender, receiver, payload, decoded=decoded)
+            if msg is not None:
+                inbox[receiver].append(msg)
         return inbox
 
-
-def _decode_once(payload: bytes, sender: int, limits):
-    cache: list[RobotMessage | Rejected] = []
-
-    def decode() -> RobotMessage | Rejected:
-        if not cache:
-            cache.append(decode_robot_message(payload, sender, limits))
-        return cache[0]
-
-    return decode
+    def flush(self) -> None:
+        """The run is over: whatever is still delayed is lost in flight."""
+        for _, _, sender, receiver, _, _ in self._pending:
+            self.path.lost_in_flight(sender, receiver)
+        self._pending = []

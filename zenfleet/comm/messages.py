@@ -190,11 +190,13 @@ class SensorBundle:
     box_range_m: np.ndarray
     box_bearing_rad: np.ndarray
     final: bool = False  # the episode is over: merge, sense, report; no action
+    acted: tuple[int, ...] = ()  # robots whose action the world used at the previous tick (they sent then)
 
 
 def encode_sensors(s: SensorBundle) -> bytes:
     d = {"v": PROTOCOL_VERSION, "t": "sensors", "r": s.robot, "k": s.tick, "ts": s.time_s, "g": s.gyro_radps,
-         "bv": np.asarray(s.box_visible, dtype=np.uint8).tobytes(), "f": bool(s.final)}
+         "bv": np.asarray(s.box_visible, dtype=np.uint8).tobytes(), "f": bool(s.final),
+         "a": [int(r) for r in s.acted]}
     d |= {name: np.asarray(getattr(s, name), dtype="<f8").tobytes() for name in SENSOR_ARRAYS}
     return msgpack.packb(d, use_bin_type=True)
 
@@ -202,9 +204,12 @@ def encode_sensors(s: SensorBundle) -> bytes:
 def decode_sensors(payload: bytes, owner: int, n_beams: int, n_boxes: int) -> SensorBundle | Rejected:
     try:
         d = _unpack(payload, 64 + 8 * (n_beams + 8 + 3 * n_boxes) + 64 * len(SENSOR_ARRAYS), "sensors")
-        _only_keys(d, {"v", "t", "r", "k", "ts", "g", "bv", "f", *SENSOR_ARRAYS})
+        _only_keys(d, {"v", "t", "r", "k", "ts", "g", "bv", "f", "a", *SENSOR_ARRAYS})
         if not isinstance(d["f"], bool):
             raise _Invalid("type", "f")
+        acted = d["a"]
+        if not isinstance(acted, list) or len(acted) > 4096 or not all(_is_int(x) and x >= 0 for x in acted):
+            raise _Invalid("type", "a")
         robot = _int(d, "r", 0, 2**31)
         arrays = {}
         for name, shape in SENSOR_ARRAYS.items():
@@ -221,7 +226,8 @@ def decode_sensors(payload: bytes, owner: int, n_beams: int, n_boxes: int) -> Se
             raise _Invalid("shape", "bv")
         bundle = SensorBundle(robot, _int(d, "k", 0, 2**40), _float(d, "ts"), arrays["lidar_m"],
                               arrays["odom_pose"], arrays["odom_delta"], _float(d, "g"), arrays["accel_mps2"],
-                              visible.astype(bool), arrays["box_range_m"], arrays["box_bearing_rad"], d["f"])
+                              visible.astype(bool), arrays["box_range_m"], arrays["box_bearing_rad"], d["f"],
+                              tuple(acted))
     except _Invalid as exc:
         return Rejected(exc.reason, exc.detail)
     return bundle if robot == owner else Rejected("spoofed", f"robot {robot} on robot {owner}'s key")

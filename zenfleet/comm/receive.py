@@ -10,7 +10,8 @@ import numpy as np
 from zenfleet.comm.ledger import MessageLedger
 from zenfleet.comm.messages import MessageLimits, Rejected, RobotMessage, decode_robot_message
 
-# fault hook: (sender, receiver, tick) -> True to deliver, False to drop. Fault injection plugs in here.
+# fault hook: (sender, receiver, message tick) -> True to deliver, False to drop. Fault injection plugs in here
+# (zenfleet.fault_injection.links.LinkFaults.delivers).
 LinkFilter = Callable[[int, int, int], bool]
 
 
@@ -19,9 +20,10 @@ def deliver_all(sender: int, receiver: int, tick: int) -> bool:
 
 
 class ReceivePath:
-    """Ordered as a radio link: a message lost to a fault never reaches the decoder; one that arrives is
-    validated (a malformed or spoofed one is counted by reason and dropped); a delivered message costs its
-    receiver `energy_per_message_j` (SPEC: energy per *received* message)."""
+    """Every arriving payload is decoded and validated first (a malformed or spoofed one is counted by reason
+    and dropped as invalid: it cannot even say which tick it belongs to); a valid message then meets the link
+    faults, decided by (sender, receiver, message tick) alone, so both transports drop the same messages; a
+    delivered message costs its receiver `energy_per_message_j` (SPEC: energy per *received* message)."""
 
     def __init__(self, ledger: MessageLedger, limits: MessageLimits, energy_per_message_j: float,
                  link_filter: LinkFilter = deliver_all):
@@ -35,17 +37,17 @@ class ReceivePath:
         self.ledger.sent[sender, receiver] += 1
         self.ledger.bytes_sent[sender, receiver] += n_bytes
 
-    def arrive(self, sender: int, receiver: int, tick: int, payload: bytes,
-               decode: Callable[[], RobotMessage | Rejected] | None = None) -> RobotMessage | None:
-        """Pass one payload that `sender` sent to `receiver`; returns the message if delivered. `decode` may
-        supply the decoded payload (the local transport decodes each payload once for all its receivers)."""
-        if not self.link_filter(sender, receiver, tick):
-            self.ledger.dropped_fault[sender, receiver] += 1
-            return None
-        result = decode_robot_message(payload, sender, self.limits) if decode is None else decode()
+    def arrive(self, sender: int, receiver: int, payload: bytes,
+               decoded: RobotMessage | Rejected | None = None) -> RobotMessage | None:
+        """Pass one payload that `sender` sent to `receiver`; returns the message if delivered. `decoded` may
+        supply the decoded payload (decoded once for all receivers, or early to learn its tick)."""
+        result = decode_robot_message(payload, sender, self.limits) if decoded is None else decoded
         if isinstance(result, Rejected):
             self.ledger.dropped_invalid[sender, receiver] += 1
             self.rejected[receiver][result.reason] += 1
+            return None
+        if not self.link_filter(sender, receiver, result.tick):
+            self.ledger.dropped_fault[sender, receiver] += 1
             return None
         self.ledger.delivered[sender, receiver] += 1
         self.ledger.bytes_delivered[sender, receiver] += len(payload)
@@ -56,6 +58,10 @@ class ReceivePath:
         """(N,) energy each robot spent receiving: the per-message cost times its delivered count (counted,
         not accumulated, so it is exact)."""
         return self.ledger.received_by() * self.energy_per_message_j
+
+    def lost_in_flight(self, sender: int, receiver: int) -> None:
+        """A message still delayed when the run ended (or whose receiver died first): a fault loss."""
+        self.ledger.dropped_fault[sender, receiver] += 1
 
     def rejected_totals(self) -> dict[str, int]:
         total: Counter = Counter()

@@ -16,6 +16,7 @@ from zenfleet.config.schema import (
     BoxDetectorConfig,
     CommConfig,
     Config,
+    FaultsConfig,
     FleetConfig,
     GoalZoneConfig,
     ImuConfig,
@@ -38,8 +39,9 @@ def validated(cfg: Config) -> Config:
 
 
 __all__ = [
-    "PALETTE", "ArenaConfig", "BoxConfig", "BoxDetectorConfig", "CommConfig", "Config", "ConfigError", "FleetConfig",
-    "GoalZoneConfig", "ImuConfig", "LidarConfig", "MappingConfig", "ObstacleConfig", "OdometryConfig",
+    "PALETTE", "ArenaConfig", "BoxConfig", "BoxDetectorConfig", "CommConfig", "Config", "ConfigError",
+    "FaultsConfig", "FleetConfig", "GoalZoneConfig", "ImuConfig", "LidarConfig", "MappingConfig", "ObstacleConfig",
+    "OdometryConfig",
     "PolicyConfig", "Rect", "RobotConfig", "ScoreConfig", "TopologyConfig", "WorldConfig", "apply_override",
     "config_from_dict", "config_to_dict", "dumps_toml", "load_config", "save_config", "validated",
 ]

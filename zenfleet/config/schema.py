@@ -422,6 +422,65 @@ class FleetConfig:
         require(self.progress_every_ticks >= 1, "progress_every_ticks", "must be >= 1")
 
 
+FAULT_ACTIONS = ("loss", "burst", "delay", "cut", "heal", "partition", "silence", "unsilence", "kill", "hang",
+                 "revive")
+
+
+@dataclass(frozen=True)
+class LinkLossConfig:
+    """A per-link loss override: `link` is "A-B" (both directions) or "A>B" (A to B only)."""
+
+    link: str
+    loss: float
+
+    def validate(self) -> None:
+        require_probability(self.loss, "loss")
+
+
+@dataclass(frozen=True)
+class ScheduledFaultConfig:
+    """A fault applied at a tick boundary: e.g. {tick = 100, action = "cut", target = "3-8"},
+    {tick = 200, action = "loss", args = [0.2]}, {tick = 300, action = "kill", target = "4"}."""
+
+    tick: int
+    action: Literal["loss", "burst", "delay", "cut", "heal", "partition", "silence", "unsilence", "kill", "hang",
+                    "revive"]
+    target: str = ""
+    args: tuple[float, ...] = ()
+
+    def validate(self) -> None:
+        require(self.tick >= 0, "tick", f"must be >= 0 (got {self.tick})")
+
+
+@dataclass(frozen=True)
+class FaultsConfig:
+    """Faults (SPEC, Faults): receiver-side loss (Bernoulli, or Gilbert-Elliott bursts), delay, per-link
+    overrides, pre-run dropout of a fraction of the robots, and a schedule of faults at given ticks."""
+
+    packet_loss: float = 0.0
+    burst_loss: float = 0.0  # mean loss of the burst model (0: Bernoulli packet_loss instead)
+    burst_length: float = 1.0  # mean burst length, messages
+    delay_ticks: int = 0  # lockstep: extra ticks before a message is delivered
+    jitter_ticks: int = 0  # lockstep: uniform extra 0..jitter_ticks
+    delay_ms: float = 0.0  # real time: extra milliseconds
+    jitter_ms: float = 0.0
+    dropout: float = 0.0  # fraction of robots removed before the run (seeded, uniform without replacement)
+    links: tuple[LinkLossConfig, ...] = ()
+    schedule: tuple[ScheduledFaultConfig, ...] = ()
+
+    def validate(self) -> None:
+        require_probability(self.packet_loss, "packet_loss")
+        require_probability(self.burst_loss, "burst_loss")
+        require(not (self.packet_loss > 0 and self.burst_loss > 0), "burst_loss",
+                "use either packet_loss (Bernoulli) or burst_loss (Gilbert-Elliott), not both")
+        require(self.burst_length >= 1.0, "burst_length", f"must be >= 1 message (got {self.burst_length})")
+        for name in ("delay_ticks", "jitter_ticks"):
+            require(getattr(self, name) >= 0, name, "must be >= 0")
+        require_non_negative(self.delay_ms, "delay_ms")
+        require_non_negative(self.jitter_ms, "jitter_ms")
+        require(0.0 <= self.dropout < 1.0, "dropout", f"must be in [0, 1) (got {self.dropout})")
+
+
 @dataclass(frozen=True)
 class Config:
     """Root of the configuration: everything a run needs, saved resolved into every run folder."""
@@ -434,6 +493,10 @@ class Config:
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     score: ScoreConfig = field(default_factory=ScoreConfig)
     fleet: FleetConfig = field(default_factory=FleetConfig)
+    faults: FaultsConfig = field(default_factory=FaultsConfig)
 
     def validate(self) -> None:
         require(self.seed >= 0, "seed", f"must be >= 0 (got {self.seed})")
+        from zenfleet.fault_injection.plan import check_faults  # the fault grammar lives with the faults
+
+        check_faults(self.faults, self.world.n_robots)

@@ -1,1 +1,1 @@
-"""Fault injection: packet loss, link faults and robot dropout, scheduled or live."""
+"""Fault injection for both transports: link faults in the receive path, robot faults, schedules, live control."""

@@ -40,6 +40,13 @@ class Children:
         self._partial: dict[str, str] = {}
 
     def spawn(self, name: str, args: list[str]) -> Child:
+        """Start a child (again, if `name` ran before: a respawn appends to its log)."""
+        old = self.children.get(name)
+        if old is not None and old.proc.stdout is not None:
+            try:
+                self.selector.unregister(old.proc.stdout)
+            except (KeyError, ValueError):
+                pass
         log_path = self.log_dir / f"{name}.log"
         log = open(log_path, "ab")  # noqa: SIM115  # the child owns it from here
         proc = subprocess.Popen([sys.executable, "-m", "zenfleet", *args], stdout=subprocess.PIPE, stderr=log,
@@ -94,6 +101,10 @@ class Children:
         process ending on its own terms (a robot leaves when the world says the run is done)."""
         return [c for c in self.children.values()
                 if not c.expected_exit and c.proc.poll() is not None and c.proc.returncode != 0]
+
+    def signal(self, name: str, sig: int) -> None:
+        """Send `sig` to a child's process group (fault injection: SIGKILL, SIGSTOP, SIGCONT)."""
+        _signal_group(self.children[name].proc, sig)
 
     def stop(self, name: str, grace_s: float = 3.0) -> None:
         """SIGTERM to the child's process group, SIGKILL after grace_s."""

@@ -10,16 +10,21 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
+from zenfleet.comm import keys
 from zenfleet.comm.acl import compile_acl, robot_subject
-from zenfleet.comm.credentials import write_router_config, write_run_credentials
-from zenfleet.comm.zenoh_session import router_config
+from zenfleet.comm.credentials import read_credentials, write_router_config, write_run_credentials
+from zenfleet.comm.zenoh_session import Bus, client_config, router_config
 from zenfleet.config import Config
 from zenfleet.config.cli import add_config_args, report_config_error
 from zenfleet.config.errors import ConfigError
+from zenfleet.fault_injection.plan import dropped_robots
 from zenfleet.fleet.children import ChildFailed, Children
 from zenfleet.proc import free_port
 from zenfleet.run_record import METRICS, RunRecord, cpu_flags, interrupt_on_sigterm, new_run_id
@@ -114,11 +119,19 @@ class Launch:
         self.run_dir = record.path
         self.children = Children(self.run_dir / "logs")
         self.progress: dict = {}
+        self.robot_args: dict[str, list[str]] = {}
+        self.operator: Bus | None = None
+        self.resume_at: dict[str, float] = {}  # hung robots to SIGCONT at a monotonic time
+        self.hang_ticks: dict[str, int] = {}
 
     def _zenoh_files(self) -> dict[str, Path]:
         run, n = self.record.run_id, self.cfg.world.n_robots
         creds = write_run_credentials(self.run_dir, run, n, self.endpoint)
-        router = router_config(self.endpoint, compile_acl(run, self.topology.adjacency),
+        alive = np.ones(n, dtype=bool)
+        alive[dropped_robots(self.cfg.seed, n, self.cfg.faults.dropout)] = False
+        adjacency = (self.topology.after_dropout(alive, self.cfg.topology.dropout_mode) if not alive.all()
+                     else self.topology.adjacency)  # pre-run dropout rewires what the router enforces
+        router = router_config(self.endpoint, compile_acl(run, adjacency),
                                str((self.run_dir / "zenoh" / "passwords.txt").resolve()))
         creds["router"] = write_router_config(self.run_dir, router)
         return creds
@@ -135,12 +148,17 @@ class Launch:
             self.children.spawn("world", ["world", "--config", config_path, "--credentials", str(files["world"]),
                                           "--run-dir", str(self.run_dir)])
             self.children.wait_ready(["world"], cfg.fleet.startup_timeout_s)
+            operator = read_credentials(files["operator"])
+            self.operator = Bus(client_config(self.endpoint, operator["user"], operator["password"]))
+            self.operator.subscribe(keys.world(self.record.run_id, "process"))
+            dropped = set(dropped_robots(cfg.seed, n, cfg.faults.dropout))
             for i in range(n):
                 name = robot_subject(i)
-                if i in self.external:
+                self.robot_args[name] = ["robot", "--id", str(i), "--config", config_path,
+                                         "--credentials", str(files[name])]
+                if i in self.external or i in dropped:
                     continue
-                self.children.spawn(name, ["robot", "--id", str(i), "--config", config_path,
-                                           "--credentials", str(files[name])])
+                self.children.spawn(name, self.robot_args[name])
             if self.external:
                 print(f"zenfleet run: waiting for external robots {self.external}; on their hosts run\n  zenfleet "
                       f"robot --id ID --config {config_path} --credentials {files[robot_subject(0)].parent}/"
@@ -168,7 +186,7 @@ class Launch:
         """Relay the world's progress until it exits; a crashed child ends the run."""
         world = self.children.children["world"]
         while world.proc.poll() is None:
-            for child, line in self.children.poll_lines(0.1):
+            for child, line in self.children.poll_lines(0.01):  # short: fault requests are served here too
                 if child.name != "world":
                     continue
                 if line.startswith("STARTED"):
@@ -177,6 +195,7 @@ class Launch:
                 elif line.startswith("PROGRESS"):
                     self.progress.update(json.loads(line.split(" ", 1)[1]))
                     self._show_progress()
+            self._process_faults()
             crashed = [c for c in self.children.crashed() if c.name != "world"]
             if crashed:
                 names = ", ".join(f"{c.name} (exit {c.proc.returncode})" for c in crashed)
@@ -187,6 +206,41 @@ class Launch:
         if not self.quiet and sys.stderr.isatty():
             print(file=sys.stderr)
         return world.proc.returncode
+
+    def _process_faults(self) -> None:
+        """Kill, hang and revive requests from the world (scheduled or from `zenfleet fault`)."""
+        now = time.monotonic()
+        for name, due in list(self.resume_at.items()):
+            if now >= due:
+                self.children.signal(name, signal.SIGCONT)
+                del self.resume_at[name]
+                self.record.event("robot_resumed", self.hang_ticks.pop(name, 0), robot=name, t_mono=now)
+        while self.operator is not None and (m := self.operator.get(0.0)) is not None:
+            try:
+                req = json.loads(m.payload)
+                name, action = robot_subject(int(req["robot"])), req["action"]
+            except (ValueError, KeyError, TypeError):
+                continue
+            tick = int(req.get("tick", 0))
+            child = self.children.children.get(name)
+            if action == "kill" and child and child.proc.poll() is None:
+                child.expected_exit = True
+                self.children.signal(name, signal.SIGKILL)
+                self.record.event("robot_kill_sent", tick, robot=name, t_mono=time.monotonic())
+            elif action == "hang" and child and child.proc.poll() is None:
+                self.children.signal(name, signal.SIGSTOP)
+                if req.get("args"):
+                    self.resume_at[name] = time.monotonic() + float(req["args"][0])
+                    self.hang_ticks[name] = tick
+                self.record.event("robot_stop_sent", tick, robot=name, t_mono=time.monotonic())
+            elif action == "revive" and name in self.robot_args:
+                if child and child.proc.poll() is None:  # hung: let it go on
+                    self.children.signal(name, signal.SIGCONT)
+                    self.resume_at.pop(name, None)
+                    self.record.event("robot_resumed", tick, robot=name, t_mono=time.monotonic())
+                else:  # killed (or never started): a fresh process that remembers nothing
+                    self.children.spawn(name, self.robot_args[name])
+                    self.record.event("robot_respawned", tick, robot=name, t_mono=time.monotonic())
 
     def _show_progress(self) -> None:
         if self.quiet:
@@ -202,6 +256,11 @@ class Launch:
     def _teardown(self) -> None:
         """The world first (it writes what it has), then robots and the router."""
         kids = self.children.children
+        for name in list(self.resume_at):  # a stopped process cannot act on SIGTERM
+            self.children.signal(name, signal.SIGCONT)
+        if self.operator is not None:
+            self.operator.close()
+            self.operator = None
         if "world" in kids and kids["world"].proc.poll() is None:
             self.children.stop("world", grace_s=10.0)
         robots = [name for name in kids if name.startswith("robot_")]

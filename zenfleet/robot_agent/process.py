@@ -4,7 +4,7 @@ Each tick: the world's sensor bundle arrives; the robot merges its neighbours' m
 (lockstep: it waits for every live in-neighbour's, known through liveliness, up to fleet.message_timeout_s),
 senses, observes, runs its controller, publishes its message and then its action. The final bundle ends
 the run: the robot merges, senses and sends its report (map and ledger side). It exits when the world
-says the run is done, or within about a second of the world disappearing."""
+says the run is done, or a second after the world disappeared for good."""
 
 from __future__ import annotations
 
@@ -36,12 +36,17 @@ from zenfleet.comm.messages import (
 from zenfleet.comm.receive import ReceivePath
 from zenfleet.comm.zenoh_session import Bus, client_config
 from zenfleet.config import Config, ConfigError, load_config
+from zenfleet.fault_injection.links import LinkFaults
+from zenfleet.fault_injection.plan import build_timeline, dropped_robots
+from zenfleet.fault_injection.state import FaultTimeline
 from zenfleet.grid import arena_grid
 from zenfleet.proc import name_process, report_resources
 from zenfleet.robot_agent.brain import RobotBrains
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
 from zenfleet.topologies import build_topology
 from zenfleet.world_server.frame import SensorFrame
+
+WORLD_GRACE_S = 1.0  # the world's token may blink while this robot's own link reconnects
 
 
 class Stop(Exception):
@@ -56,19 +61,27 @@ class RobotProcess:
         n = cfg.world.n_robots
         self.n = n
         topology = build_topology(cfg.topology, n)
-        self.senders = [int(j) for j in topology.senders_to(robot_id)]
-        self.receivers = [int(j) for j in topology.receivers_of(robot_id)]
+        alive = np.ones(n, dtype=bool)
+        alive[dropped_robots(cfg.seed, n, cfg.faults.dropout)] = False
+        adjacency = topology.after_dropout(alive, cfg.topology.dropout_mode) if not alive.all() else topology.adjacency
+        self.senders = [int(j) for j in np.flatnonzero(adjacency[robot_id])]
+        self.receivers = [int(j) for j in np.flatnonzero(adjacency[:, robot_id])]
         self.brains = RobotBrains(cfg, [robot_id], in_degree=[len(self.senders)])
         self.controller = make_controller(cfg, 1, policy=self._policy(backend))
         self.rng = robot_rng(cfg.seed, robot_id)
         grid = arena_grid(cfg.world)
         self.ledger = MessageLedger(n)
         limits = MessageLimits(cfg.comm.budget_bytes, grid.nx * grid.ny, n, len(cfg.world.goal_zones))
-        self.path = ReceivePath(self.ledger, limits, cfg.comm.energy_per_message_j)
+        self.faults = LinkFaults(cfg.seed, build_timeline(cfg.faults, n, cfg.fleet.mode))
+        self.path = ReceivePath(self.ledger, limits, cfg.comm.energy_per_message_j, self.faults.delivers)
         self.limits = limits
+        self.acted: dict[int, frozenset[int]] = {}  # tick -> robots the world heard from at that tick
         self.neighbour_alive = {j: False for j in set(self.senders) | set(self.receivers)}
         self.world_alive = False
-        self.buffer: dict[tuple[int, int], tuple[bytes, RobotMessage]] = {}  # (tick, sender) -> message
+        self.world_gone_since: float | None = None
+        self.routed: set[int] | None = None  # after a lost link: neighbours heard from since (None: all)
+        # (tick, sender) -> (payload, message, due): due is a tick in lockstep, a wall time in real time
+        self.buffer: dict[tuple[int, int], tuple[bytes, RobotMessage, float]] = {}
         self.pending_sensors: list[SensorBundle] = []
         self.last_tick = -1
         self.last_action: bytes | None = None
@@ -112,9 +125,14 @@ class RobotProcess:
         if m.kind in ("alive", "gone"):
             who = m.key.rsplit("/", 1)[-1]
             if who == "world":
+                # Gone may only mean this robot's own link dropped (after a hang, say) and is coming back:
+                # leave only if the world stays away (run() checks).
+                if m.kind == "alive" and self.world_gone_since is not None:
+                    # Back from a lost link: what was sent meanwhile never reached us, and routes to us come
+                    # back one by one. Wait for a neighbour only once something of its has arrived again.
+                    self.routed = set()
                 self.world_alive = m.kind == "alive"
-                if not self.world_alive:
-                    raise Stop("the world is gone")
+                self.world_gone_since = None if self.world_alive else time.monotonic()
             elif who.isdigit() and int(who) in self.neighbour_alive:
                 self.neighbour_alive[int(who)] = m.kind == "alive"
             return
@@ -132,12 +150,26 @@ class RobotProcess:
             decoded = decode_robot_message(m.payload, sender, self.limits)
             if isinstance(decoded, Rejected):
                 # Counted on arrival: a payload that cannot be read cannot say which tick it belongs to.
-                self.path.arrive(sender, self.i, self.last_tick + 1, m.payload, decode=lambda: decoded)
-            elif decoded.tick < self.last_tick:
-                self.late_messages += 1  # its tick is past: merged with the next tick's
-                self.buffer[(decoded.tick, sender)] = (m.payload, decoded)
+                self.path.arrive(sender, self.i, m.payload, decoded=decoded)
+                return
+            delay = self.faults.delay(sender, self.i, decoded.tick)
+            if self.cfg.fleet.mode == "lockstep":
+                due: float = decoded.tick + 1 + delay
             else:
-                self.buffer[(decoded.tick, sender)] = (m.payload, decoded)
+                due = time.monotonic() + delay / 1000.0
+            if self.routed is not None:
+                self.routed.add(sender)
+                if self.routed >= set(self.senders):
+                    self.routed = None
+            if decoded.tick < self.last_tick:
+                self.late_messages += 1  # its tick is past: merged with the next tick's
+            self.buffer[(decoded.tick, sender)] = (m.payload, decoded, due)
+            return
+        if m.key.endswith("/faults"):
+            try:
+                self.faults.set_timeline(FaultTimeline.from_list(json.loads(m.payload)["timeline"]))
+            except (ValueError, KeyError, TypeError) as exc:
+                print(f"robot {self.i}: bad fault timeline ignored: {exc}", file=sys.stderr)
             return
         if m.key.endswith("/status"):
             try:
@@ -151,6 +183,8 @@ class RobotProcess:
 
     def run(self) -> None:
         while not self.done:
+            if self.world_gone_since is not None and time.monotonic() - self.world_gone_since > WORLD_GRACE_S:
+                raise Stop("the world is gone")
             if self.pending_sensors:
                 bundle = min(self.pending_sensors, key=lambda b: b.tick)
                 self.pending_sensors = [b for b in self.pending_sensors if b.tick > bundle.tick]
@@ -162,12 +196,16 @@ class RobotProcess:
         tick = bundle.tick
         t0 = time.perf_counter()
         c0 = time.process_time()
-        if tick > 0 and self.cfg.fleet.mode == "lockstep":
-            self._wait_for_neighbours(tick - 1)
+        if tick > 0:
+            self.acted[tick - 1] = frozenset(bundle.acted)
+        lockstep = self.cfg.fleet.mode == "lockstep"
+        if tick > 0 and lockstep:
+            self._wait_for_neighbours(tick)
         self.timing["wait_s"] += time.perf_counter() - t0
-        for key in sorted(k for k in self.buffer if k[0] < tick):
-            payload, msg = self.buffer.pop(key)
-            delivered = self.path.arrive(key[1], self.i, tick, payload, decode=lambda msg=msg: msg)
+        now = tick if lockstep else time.monotonic()
+        for key in sorted(k for k, entry in self.buffer.items() if entry[2] <= now and k[0] < tick):
+            payload, msg, _ = self.buffer.pop(key)
+            delivered = self.path.arrive(key[1], self.i, payload, decoded=msg)
             if delivered is not None:
                 self.brains.hear(0, delivered)
         frame = SensorFrame(tick, bundle.time_s, bundle.lidar_m[None], bundle.odom_pose[None],
@@ -183,30 +221,49 @@ class RobotProcess:
         actions, intents = self.controller.act(self.brains, frame, obs, uniforms)
         self.brains.remember_action(actions)
         msg = self.brains.compose(0, tick, tick * self.cfg.world.ctrl_dt_s, int(intents[0]))
-        payload = encode_robot_message(msg)
-        self.bus.put(keys.comm(self.run_id, self.i), payload)
-        for j in self.receivers:
-            if self.neighbour_alive.get(j):
-                self.ledger.sent[self.i, j] += 1
-                self.ledger.bytes_sent[self.i, j] += len(payload)
+        if not self.faults.silenced(self.i, tick):
+            payload = encode_robot_message(msg)
+            self.bus.put(keys.comm(self.run_id, self.i), payload)
+            for j in self.receivers:
+                if self.neighbour_alive.get(j):
+                    self.ledger.sent[self.i, j] += 1
+                    self.ledger.bytes_sent[self.i, j] += len(payload)
         self.last_action = encode_action(ActionCommand(self.i, tick, int(actions[0])))
         self.bus.put(keys.action(self.run_id, self.i), self.last_action)
         self.timing["ticks"] += 1
         self.timing["work_s"] += time.perf_counter() - t0
         self.timing["cpu_s"] += time.process_time() - c0
 
+    def _expected(self, tick: int) -> list[tuple[int, int]]:
+        """(message tick, sender) due at `tick`: from in-neighbours the world heard from at that message tick
+        (so they sent it) and that were not silenced, whose delay brings it to this tick."""
+        longest = max(s.delay + s.jitter for s in self.faults.timeline.states)
+        out = []
+        for t in range(max(0, tick - 1 - longest), tick):
+            for j in self.senders:
+                if self.routed is not None and j not in self.routed:
+                    continue
+                if (j in self.acted.get(t, ()) and not self.faults.silenced(j, t)
+                        and t + 1 + self.faults.delay(j, self.i, t) == tick):
+                    out.append((t, j))
+        return out
+
     def _wait_for_neighbours(self, tick: int) -> None:
         deadline = time.monotonic() + self.cfg.fleet.message_timeout_s
+        expected = self._expected(tick)
         while True:
-            missing = [j for j in self.senders if self.neighbour_alive.get(j) and (tick, j) not in self.buffer]
+            missing = [key for key in expected if key not in self.buffer]
             if not missing:
                 return
             if time.monotonic() > deadline:
-                print(f"robot {self.i}: tick {tick}: no message from {missing} in time", file=sys.stderr)
+                print(f"robot {self.i}: tick {tick}: messages {missing} (tick, sender) not in time", file=sys.stderr)
                 return
             self._pump(0.02)
 
     def _report(self, tick: int) -> None:
+        for key in sorted(self.buffer):  # still delayed at the end: lost in flight
+            self.path.lost_in_flight(key[1], self.i)
+        self.buffer.clear()
         received = np.stack([self.ledger.delivered[:, self.i], self.ledger.dropped_fault[:, self.i],
                              self.ledger.dropped_invalid[:, self.i], self.ledger.bytes_delivered[:, self.i]], axis=1)
         sent = np.stack([self.ledger.sent[self.i], self.ledger.bytes_sent[self.i]], axis=1)

@@ -15,8 +15,10 @@ import numpy as np
 from zenfleet.comm.ledger import MessageLedger
 from zenfleet.comm.local import LocalTransport
 from zenfleet.comm.messages import MessageLimits, encode_robot_message
-from zenfleet.comm.receive import LinkFilter, ReceivePath, deliver_all
+from zenfleet.comm.receive import LinkFilter, ReceivePath
 from zenfleet.config.schema import Config
+from zenfleet.fault_injection.links import LinkFaults
+from zenfleet.fault_injection.plan import build_timeline, dropped_robots, robot_faults
 from zenfleet.grid import arena_grid
 from zenfleet.metrics import composite_score, fleet_metrics, map_accuracy
 from zenfleet.robot_agent.brain import RobotBrains
@@ -48,9 +50,15 @@ class FleetBatch:
         self.topology = build_topology(cfg.topology, n)
         self.grid = arena_grid(cfg.world)
         self.limits = MessageLimits(cfg.comm.budget_bytes, self.grid.nx * self.grid.ny, n, self.world.n_boxes)
-        self._link_filters = link_filters or (lambda b: deliver_all)
+        self._link_filters = link_filters
         self.alive = np.ones((n_envs, n), dtype=bool)
         self.adjacency = np.repeat(self.topology.adjacency[None], n_envs, axis=0)
+        # After pre-run dropout (rewired per dropout_mode); live kills only remove on top of it.
+        self.base_adjacency = self.adjacency.copy()
+        self.killed = np.zeros((n_envs, n), dtype=bool)
+        self.hung_until = np.full((n_envs, n), -1, dtype=np.int64)  # -1: not hung; huge: until revived
+        self.faults = [LinkFaults(0, build_timeline(cfg.faults, n)) for _ in range(n_envs)]
+        self.robot_faults = robot_faults(cfg.faults, n)
         self.brains = RobotBrains(cfg, np.tile(np.arange(n), n_envs), np.tile(self.topology.adjacency.sum(1), n_envs))
         self.obs = np.zeros((n_envs, n, OBS_DIM), dtype=np.float32)
         self.frame: SensorFrame | None = None  # (B*N, ...) rows, what controllers read
@@ -65,8 +73,9 @@ class FleetBatch:
 
     def _new_comm(self, b: int) -> None:
         self.ledgers[b] = MessageLedger(self.n)
-        path = ReceivePath(self.ledgers[b], self.limits, self.cfg.comm.energy_per_message_j, self._link_filters(b))
-        transport = LocalTransport(path, self.adjacency[b])
+        link_filter = self._link_filters(b) if self._link_filters else self.faults[b].delivers
+        path = ReceivePath(self.ledgers[b], self.limits, self.cfg.comm.energy_per_message_j, link_filter)
+        transport = LocalTransport(path, self.adjacency[b], delay=self.faults[b].delay)
         if b < len(self.paths):
             self.paths[b], self.transports[b] = path, transport
         else:
@@ -81,19 +90,25 @@ class FleetBatch:
     def reset(self, seeds: Sequence[int], ids: Sequence[int] | None = None,
               dropped: Sequence[Sequence[int]] | None = None, robot_poses=None, box_poses=None) -> np.ndarray:
         """Reset fleets `ids` (default all) with one seed each; optional per fleet: pre-run dropout (robot
-        ids), and robot / box poses instead of the seeded layout (for scripted scenarios)."""
+        ids; default: faults.dropout's seeded choice), and robot / box poses instead of the seeded layout."""
         ids = list(range(self.n_envs)) if ids is None else [int(b) for b in ids]
         frame = self.world.reset(seeds, ids, robot_poses=robot_poses, box_poses=box_poses)
         for j, b in enumerate(ids):
             self.seeds[b] = seeds[j]
             self.alive[b] = True
+            self.killed[b] = False
+            self.hung_until[b] = -1
             self.adjacency[b] = self.topology.adjacency
             self.events[b] = []
+            self.faults[b] = LinkFaults(int(seeds[j]), build_timeline(self.cfg.faults, self.n))
             self._new_comm(b)
             self.brains.reset(self.rows(b))
             self.brains.in_degree[self.rows(b)] = self.adjacency[b].sum(axis=1)
-            if dropped is not None and len(dropped[j]):
-                self.drop(b, dropped[j])
+            gone = dropped[j] if dropped is not None and dropped[j] is not None else dropped_robots(
+                int(seeds[j]), self.n, self.cfg.faults.dropout)
+            if len(gone):
+                self.drop(b, gone)
+            self.base_adjacency[b] = self.adjacency[b]
         self._sense(frame)
         for b in ids:
             self._score[b] = self._current_score(b)
@@ -101,16 +116,19 @@ class FleetBatch:
 
     def step(self, actions: np.ndarray, intents: np.ndarray | None = None) -> FleetStep:
         """One control step of every fleet: (B, N) actions (dropped robots' entries ignored), optional intents."""
+        ticks = self.world.tick.copy()
+        for b in range(self.n_envs):
+            self._robot_faults_at(b, int(ticks[b]))
         acts = np.where(self.alive, np.asarray(actions, dtype=np.int64).reshape(self.n_envs, self.n), STOP)
         intents = np.full((self.n_envs, self.n), -1) if intents is None else np.asarray(intents).reshape(acts.shape)
-        ticks = self.world.tick.copy()
         dt = self.cfg.world.ctrl_dt_s
         self.brains.remember_action(acts.reshape(-1))
         for b in range(self.n_envs):
             base = b * self.n
             for i in np.flatnonzero(self.alive[b]):
                 msg = self.brains.compose(base + int(i), int(ticks[b]), float(ticks[b]) * dt, int(intents[b, i]))
-                self.transports[b].publish(int(i), encode_robot_message(msg))
+                if not self.faults[b].silenced(int(i), int(ticks[b])):
+                    self.transports[b].publish(int(i), encode_robot_message(msg), self.alive[b])
         result = self.world.step(acts)
         for b in range(self.n_envs):
             self.events[b].extend(result.events[b])
@@ -134,6 +152,40 @@ class FleetBatch:
         self.frame = flat
         self.brains.sense(flat, flat.tick)
         self.obs = self.brains.observation().reshape(self.n_envs, self.n, OBS_DIM)
+
+    def _robot_faults_at(self, b: int, tick: int) -> None:
+        """Scheduled kills, hangs and revives of fleet b at this tick boundary; hangs that end now."""
+        for i in np.flatnonzero((self.hung_until[b] >= 0) & (self.hung_until[b] <= tick)):
+            self._set_active(b, int(i), True, "robot_resumed", tick)
+            self.hung_until[b, i] = -1
+        for fault in self.robot_faults:
+            if fault.tick != tick:
+                continue
+            i = fault.robot
+            if fault.action == "kill" and self.alive[b, i]:
+                self.killed[b, i] = True
+                self._set_active(b, i, False, "robot_killed", tick)
+            elif fault.action == "hang" and self.alive[b, i]:
+                ticks = round(fault.args[0] / self.cfg.world.ctrl_dt_s) if fault.args else 2**40
+                self.hung_until[b, i] = tick + max(1, ticks)
+                self._set_active(b, i, False, "robot_hung", tick)
+            elif fault.action == "revive" and not self.alive[b, i]:
+                if self.killed[b, i]:  # a respawned process: it remembers nothing
+                    self.brains.reset(slice(b * self.n + i, b * self.n + i + 1))
+                    self.killed[b, i] = False
+                self.hung_until[b, i] = -1
+                self._set_active(b, i, True, "robot_revived", tick)
+
+    def _set_active(self, b: int, i: int, active: bool, kind: str, tick: int) -> None:
+        """Live robot faults remove or restore a robot without rewiring (the router's ACL is static)."""
+        self.alive[b, i] = active
+        self.adjacency[b] = self.base_adjacency[b] & self.alive[b][:, None] & self.alive[b][None, :]
+        self.transports[b].set_adjacency(self.adjacency[b])
+        self.events[b].append({"kind": kind, "tick": tick, "robot": i})
+
+    def finish(self, b: int) -> None:
+        """The episode of fleet b is over: messages still delayed are lost in flight (the ledger balances)."""
+        self.transports[b].flush()
 
     def drop(self, b: int, ids) -> None:
         """Robots `ids` of fleet b drop out now: no actions, no messages; topology rebuilt per dropout_mode."""

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from zenfleet.comm.receive import LinkFilter, deliver_all
+from zenfleet.comm.receive import LinkFilter
 from zenfleet.config.schema import Config
 from zenfleet.robot_agent.observation import OBS_DIM
 from zenfleet.twin.fleet_batch import STOP, FleetBatch
@@ -29,9 +29,10 @@ def agent_name(i: int) -> str:
 class FleetEnv:
     metadata = {"name": "zenfleet_fleet_v1"}
 
-    def __init__(self, cfg: Config, link_filter: LinkFilter = deliver_all):
+    def __init__(self, cfg: Config, link_filter: LinkFilter | None = None):
+        """`link_filter` replaces the configured link faults (faults.*) as the receive path's fault hook."""
         self.cfg = cfg
-        self.core = FleetBatch(cfg, n_envs=1, link_filters=lambda b: link_filter)
+        self.core = FleetBatch(cfg, n_envs=1, link_filters=(lambda b: link_filter) if link_filter else None)
         self.n = cfg.world.n_robots
         self.possible_agents = [agent_name(i) for i in range(self.n)]
         self.agents: list[str] = []
@@ -79,7 +80,8 @@ class FleetEnv:
         seed = self.cfg.seed if seed is None else seed
         options = options or {}
         poses = {k: [options[k]] for k in ("robot_poses", "box_poses") if options.get(k) is not None}
-        self.core.reset([seed], dropped=[list(options.get("dropped", []))], **poses)
+        dropped = options.get("dropped")
+        self.core.reset([seed], dropped=[None if dropped is None else list(dropped)], **poses)
         self.agents = [agent_name(i) for i in np.flatnonzero(self.alive)]
         return self._per_agent(self.obs), {a: {} for a in self.agents}
 
@@ -107,6 +109,9 @@ class FleetEnv:
         infos = {a: {"events": out.events[0]} for a in agents}
         if term or trunc:
             self.agents = []
+            self.finish()
+        else:  # live robot faults (kill, hang, revive) change who is live
+            self.agents = [agent_name(i) for i in np.flatnonzero(self.alive)]
         return (observations, {a: reward for a in agents}, {a: term for a in agents}, {a: trunc for a in agents},
                 infos)
 
@@ -123,6 +128,10 @@ class FleetEnv:
 
     def metrics(self) -> dict:
         return self.core.metrics(0)
+
+    def finish(self) -> None:
+        """End of the episode: messages still delayed are lost in flight."""
+        self.core.finish(0)
 
     def _per_agent(self, obs: np.ndarray) -> dict:
         return {agent_name(i): obs[i] for i in np.flatnonzero(self.alive)}

@@ -49,6 +49,7 @@ def run_episode(cfg: Config, record: RunRecord | None = None, steps: int | None 
                 record.write_metrics(_metrics(env, cfg, started, control_s))
         if world.done:
             break
+    env.finish()
     metrics = _metrics(env, cfg, started, control_s)
     if record is not None:
         record.write_metrics(metrics)

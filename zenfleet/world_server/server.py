@@ -28,14 +28,17 @@ from zenfleet.comm.messages import (
     RobotReport,
     SensorBundle,
     decode_action,
+    decode_control,
     decode_report,
     encode_sensors,
 )
 from zenfleet.comm.zenoh_session import Bus, client_config
 from zenfleet.config import Config, ConfigError, load_config
+from zenfleet.fault_injection.coordinator import FaultCoordinator
+from zenfleet.fault_injection.plan import dropped_robots
 from zenfleet.metrics import fleet_metrics
 from zenfleet.proc import name_process, report_resources
-from zenfleet.run_record import METRICS_EVERY_TICKS, RunFiles
+from zenfleet.run_record import METRICS_EVERY_TICKS, RunFiles, _jsonable
 from zenfleet.topologies import build_topology
 from zenfleet.world_server.frame import SensorFrame
 from zenfleet.world_server.world import World
@@ -54,6 +57,15 @@ class WorldServer:
         self.n = cfg.world.n_robots
         self.world = World(cfg.world)
         self.topology = build_topology(cfg.topology, self.n)
+        self.dropped = dropped_robots(cfg.seed, self.n, cfg.faults.dropout)
+        self.expected = np.ones(self.n, dtype=bool)
+        self.expected[self.dropped] = False
+        self.adjacency = (self.topology.after_dropout(self.expected, cfg.topology.dropout_mode) if self.dropped
+                          else self.topology.adjacency)
+        self.faults = FaultCoordinator(cfg.faults, self.n, cfg.fleet.mode)
+        self.acted: frozenset[int] = frozenset()
+        # Lost at some point (killed, or its link dropped): its side of the ledger is incomplete.
+        self.restarted = np.zeros(self.n, dtype=bool)
         self.files = RunFiles(run_dir)
         self.bus = Bus(client_config(connect or creds["connect"], creds["user"], creds["password"]))
         # One subscriber per robot key, not robot/*/action: a robot learns of a subscription only through its
@@ -85,12 +97,18 @@ class WorldServer:
     def _handle(self, m) -> None:
         robot = keys.robot_of(m.key)
         if m.kind in ("alive", "gone"):
-            if robot is not None and robot < self.n:
+            if robot is not None and robot < self.n and self.expected[robot]:
                 was = self.alive[robot]
                 self.alive[robot] = m.kind == "alive"
                 self.ever_alive[robot] |= self.alive[robot]
-                if was and not self.alive[robot] and self.world.tick >= 0 and self.started_wall is not None:
-                    self.files.event("robot_lost", max(self.world.tick, 0), robot=robot)
+                if self.started_wall is not None and was != self.alive[robot]:
+                    self.files.event("robot_lost" if was else "robot_back", max(self.world.tick, 0), robot=robot,
+                                     t_mono=time.monotonic())
+                    # Messages in flight while its link was down were lost in transport, unaccountably.
+                    self.restarted[robot] |= bool(was)
+            return
+        if "/control/" in m.key:
+            self._control(m.payload)
             return
         if robot is None or robot >= self.n:
             return
@@ -107,21 +125,78 @@ class WorldServer:
             else:
                 self.reports[robot] = report
 
+    def _control(self, payload: bytes) -> None:
+        msg = decode_control(payload)
+        if isinstance(msg, Rejected):
+            self.invalid[msg.reason] = self.invalid.get(msg.reason, 0) + 1
+            return
+        if msg.command == "status":
+            self._ack({"seq": msg.seq, "ok": True, "alive": np.flatnonzero(self.alive).tolist(),
+                       "dropped": self.dropped, **self.faults.status(self.world.tick)})
+            return
+        refusal = self.faults.submit(msg)
+        self.files.event("fault_requested", max(self.world.tick, 0), seq=msg.seq, command=msg.command,
+                         args=msg.args, accepted=refusal is None)
+        if refusal is not None:
+            self._ack(refusal)
+
+    def _ack(self, ack: dict) -> None:
+        self.bus.put(keys.world(self.run_id, f"ack/{ack['seq']}"), json.dumps(ack, default=_jsonable).encode())
+
+    def _boundary(self, tick: int) -> None:
+        """Faults due at this tick boundary, before its sensors go out: the new timeline to every robot,
+        robot faults carried out (a kill or revive is awaited, so lockstep stays deterministic)."""
+        b = self.faults.boundary(tick)
+        if b.timeline_changed:
+            update = {"tick": tick, "timeline": self.faults.timeline.to_list()}
+            self.bus.put(keys.world(self.run_id, "faults"), json.dumps(update).encode())
+        for change in b.link_changes:
+            self.files.event("fault", tick, **change)
+        for seq, fault in b.robot_actions:
+            ok, detail = self._robot_fault(tick, seq, fault)
+            if seq is not None:
+                self._ack({"seq": seq, "ok": ok, "effective_tick": tick, **detail})
+        for ack in b.acks:
+            self._ack(ack)
+
+    def _robot_fault(self, tick: int, seq: int | None, fault) -> tuple[bool, dict]:
+        """Ask the launcher (it owns the processes) to kill, stop or revive a robot; await the effect."""
+        r = fault.robot
+        sent = time.monotonic()
+        self.bus.put(keys.world(self.run_id, "process"), json.dumps(
+            {"seq": seq, "action": fault.action, "robot": r, "args": list(fault.args), "tick": tick}).encode())
+        self.files.event("robot_fault", tick, action=fault.action, robot=r, args=list(fault.args),
+                         source="schedule" if seq is None else "live", t_mono=sent)
+        if fault.action == "hang":  # noticed when its lease runs out (robot_lost)
+            return True, {}
+        want_alive = fault.action == "revive"
+        timeout = 5.0 if fault.action == "kill" else self.cfg.fleet.startup_timeout_s
+        while self.alive[r] != want_alive:
+            if time.monotonic() - sent > timeout:
+                self.files.event("robot_fault_failed", tick, action=fault.action, robot=r)
+                return False, {"error": f"robot {r} not {'back' if want_alive else 'gone'} within {timeout} s"}
+            self._pump(0.005)
+        latency_ms = round((time.monotonic() - sent) * 1e3, 3)
+        self.files.event("robot_killed" if fault.action == "kill" else "robot_revived", tick, robot=r,
+                         latency_ms=latency_ms)
+        return True, {"latency_ms": latency_ms}
+
     def _publish(self, frame: SensorFrame, robots, final: bool = False) -> None:
+        acted = tuple(sorted(self.acted))
         for i in robots:
             r = frame.for_robot(int(i))
             bundle = SensorBundle(int(i), int(frame.tick), float(frame.time_s), r["lidar_m"], r["odom_pose"],
                                   r["odom_delta"], float(r["gyro_radps"]), r["accel_mps2"], r["box_visible"],
-                                  r["box_range_m"], r["box_bearing_rad"], final)
+                                  r["box_range_m"], r["box_bearing_rad"], final, acted)
             self.bus.put(keys.sensors(self.run_id, int(i)), encode_sensors(bundle))
 
     # --- the run ---------------------------------------------------------------------------------------
 
     def wait_for_robots(self) -> None:
         deadline = time.monotonic() + self.cfg.fleet.startup_timeout_s
-        while not self.alive.all():
+        while not self.alive[self.expected].all():
             if time.monotonic() > deadline:
-                missing = np.flatnonzero(~self.alive).tolist()
+                missing = np.flatnonzero(~self.alive & self.expected).tolist()
                 raise TimeoutError(f"robots {missing} did not come up within {self.cfg.fleet.startup_timeout_s} s")
             self._pump(0.05)
 
@@ -132,10 +207,13 @@ class WorldServer:
         print(f"STARTED {json.dumps({'tick': 0})}", flush=True)
         self.files.event("episode_started", 0, seed=cfg.seed, topology=self.topology.name, mode=cfg.fleet.mode,
                          robot_poses=self.world.robot_poses(), box_poses=self.world.box_poses())
+        if self.dropped:
+            self.files.event("dropout", 0, robots=self.dropped, mode=cfg.topology.dropout_mode)
         last = np.full(self.n, STOP, dtype=np.int64)
         period = cfg.world.ctrl_dt_s / cfg.fleet.rtf
         for _ in range(steps):
             tick = self.world.tick
+            self._boundary(tick)
             live = np.flatnonzero(self.alive)
             t0 = time.perf_counter()
             self._publish(frame, live)
@@ -146,6 +224,7 @@ class WorldServer:
                 acts = self._collect_realtime(tick, last, self.started_wall + (tick + 1) * period)
             t2 = time.perf_counter()
             acts[~self.alive] = STOP
+            self.acted = frozenset(int(i) for i in np.flatnonzero(self.alive) if self._action_for(i, tick) is not None)
             last = acts
             self.files.trajectory(tick, self.world.robot_poses(), self.world.robot_velocities(), acts)
             result = self.world.step(acts)
@@ -264,12 +343,24 @@ class WorldServer:
                 rejected[reason] = rejected.get(reason, 0) + count
         reported = np.zeros(n, dtype=bool)
         reported[list(self.reports)] = True
-        return fleet_metrics(
+        # A robot that was killed (its process, and its counts, started over) or never reported has only part
+        # of its side of the ledger: links touching it cannot be checked, the others must balance.
+        complete = reported & ~self.restarted
+        out = fleet_metrics(
             self.cfg, tick=self.world.tick, seed=self.cfg.seed, topology=self.topology.name,
             box_colours=self.world.box_colours, delivered=self.world.delivered, logodds=logodds,
             ground_truth=self.world.ground_truth_map, ledger=ledger, rejected=rejected, alive=reported,
-            adjacency=self.topology.adjacency,
+            adjacency=self.adjacency,
         )
+        checkable = complete[:, None] & complete[None, :]
+        bad = [(j, i) for j, i in ledger.violations() if checkable[j, i]]
+        used = ~checkable & (ledger.sent + ledger.delivered > 0)
+        unchecked = sorted((int(j), int(i)) for j, i in zip(*np.nonzero(used), strict=True))
+        out["ledger_ok"] = not bad
+        out["ledger_violations"] = bad
+        out["ledger_unchecked_links"] = unchecked
+        out["ledger_incomplete_robots"] = np.flatnonzero(~complete & self.expected).tolist()
+        return out
 
     def close(self) -> None:
         self.files.close()

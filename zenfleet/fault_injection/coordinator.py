@@ -1,0 +1,78 @@
+"""The world's side of fault injection: scheduled and live faults applied at tick boundaries (no I/O here).
+
+Link-level faults become a new FaultState in the timeline from the boundary's tick on (robots receive the
+timeline and apply it in their receive paths); robot-level faults (kill, hang, revive) are handed to the
+world server to carry out. Live commands queue until the next boundary, so they take effect by the next
+tick, and every one is acknowledged."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from zenfleet.comm.messages import ControlMessage
+from zenfleet.fault_injection.plan import RobotFault, build_timeline, robot_faults
+from zenfleet.fault_injection.state import ACTIONS, LINK_ACTIONS, FaultError, apply, parse_robot
+
+
+@dataclass
+class Boundary:
+    """What happens at one tick boundary."""
+
+    tick: int
+    timeline_changed: bool = False
+    link_changes: list[dict] = field(default_factory=list)  # applied link-level commands, for events.jsonl
+    robot_actions: list[tuple[int | None, RobotFault]] = field(default_factory=list)  # (live seq or None, fault)
+    acks: list[dict] = field(default_factory=list)
+
+
+class FaultCoordinator:
+    def __init__(self, faults, n: int, mode: str = "lockstep"):
+        self.n = n
+        self.timeline = build_timeline(faults, n, mode)
+        self.schedule = robot_faults(faults, n)
+        self._queued: list[ControlMessage] = []
+
+    def submit(self, msg: ControlMessage) -> dict | None:
+        """Queue a live command for the next boundary; an invalid one gets its (negative) ack now."""
+        if msg.command == "status":
+            return None
+        if msg.command not in ACTIONS:
+            return {"seq": msg.seq, "ok": False, "error": f"unknown command {msg.command!r}"}
+        try:
+            target, args = _target_args(msg)
+            apply(self.timeline.states[-1], msg.command, target, args, self.n)
+        except FaultError as exc:
+            return {"seq": msg.seq, "ok": False, "error": str(exc)}
+        self._queued.append(msg)
+        return None
+
+    def boundary(self, tick: int) -> Boundary:
+        """Apply what is due at `tick`: the schedule's robot faults and every queued live command."""
+        out = Boundary(tick)
+        out.robot_actions = [(None, f) for f in self.schedule if f.tick == tick]
+        queued, self._queued = self._queued, []
+        for msg in queued:
+            target, args = _target_args(msg)
+            if msg.command in LINK_ACTIONS:
+                state = apply(self.timeline.state_at(tick), msg.command, target, args, self.n)
+                self.timeline.change(tick, state)
+                out.timeline_changed = True
+                out.link_changes.append({"seq": msg.seq, "action": msg.command, "target": target, "args": list(args),
+                                         "source": "live"})
+                out.acks.append({"seq": msg.seq, "ok": True, "effective_tick": tick})
+            else:
+                out.robot_actions.append((msg.seq, RobotFault(tick, msg.command, parse_robot(target, self.n), args)))
+        return out
+
+    def status(self, tick: int) -> dict:
+        return {"tick": tick, "faults": self.timeline.state_at(max(tick, 0)).to_dict(),
+                "timeline": self.timeline.to_list()}
+
+
+def _target_args(msg: ControlMessage) -> tuple[str, tuple[float, ...]]:
+    target = msg.args.get("target", "")
+    args = msg.args.get("args", [])
+    if not isinstance(target, str) or not isinstance(args, list) or not all(
+            isinstance(a, int | float) and not isinstance(a, bool) for a in args):
+        raise FaultError("a fault command has a string target and a list of numbers as args")
+    return target, tuple(float(a) for a in args)
