@@ -28,6 +28,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/episode_inprocess.py
 	$(BIN)/python bench/fleet_episode.py
 	$(BIN)/python bench/faults.py
+	$(BIN)/python bench/viz_cost.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check zenfleet tests bench

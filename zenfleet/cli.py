@@ -11,6 +11,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("zenfleet.fleet.launcher", "the distributed fleet: router, world and one process per robot"),
     "sim": ("zenfleet.sim", "one in-process episode (the twin: same world, brains and comm, no Zenoh)"),
     "fault": ("zenfleet.fault_injection.cli", "inject a fault into a running fleet (loss, cut, kill, ...)"),
+    "view": ("zenfleet.viz.view", "open a saved run's Rerun recording (or take a screenshot of it)"),
     "config": ("zenfleet.config.cli", "print the resolved configuration, or the error in it"),
     "router": ("zenfleet.comm.router", "a Zenoh router process (started by run, or by hand across hosts)"),
     "world": ("zenfleet.world_server.server", "the world server process"),

@@ -95,3 +95,28 @@ def fleet_metrics(cfg, *, tick: int, seed: int, topology: str, box_colours, deli
         "alive": [int(i) for i in np.flatnonzero(alive)],
         "graph": {k: v for k, v in graph_stats(adjacency, np.flatnonzero(alive)).items() if k != "degrees"},
     }
+
+
+TIMELINE_COLUMNS = ("tick", "sim_time_s", "transport", "map_accuracy", "map_accuracy_union", "energy_j", "score",
+                    "messages_sent", "messages_delivered", "messages_dropped", "alive")
+
+
+def timeline_row(cfg, *, tick: int, logodds: np.ndarray, ground_truth: np.ndarray, alive: np.ndarray,
+                 delivered: np.ndarray, ledger) -> dict:
+    """One row of timeline.csv: the run's metrics at a tick, the same way in the twin and the fleet."""
+    alive = np.asarray(alive, dtype=bool)
+    th = cfg.mapping.class_threshold
+    classes = (logodds > th).astype(np.int8) - (logodds < -th)
+    acc = map_accuracy(classes, ground_truth)
+    fleet = float(acc[alive].mean() * 100) if alive.any() else 0.0
+    union = 0.0
+    if alive.any():
+        union = float(map_accuracy(union_classes(logodds[alive], cfg.mapping)[None], ground_truth)[0] * 100)
+    energy = float(ledger.delivered.sum() * cfg.comm.energy_per_message_j)
+    transport = int(np.sum(delivered))
+    dropped = int(ledger.dropped_fault.sum() + ledger.dropped_invalid.sum())
+    return {"tick": int(tick), "sim_time_s": round(tick * cfg.world.ctrl_dt_s, 6), "transport": transport,
+            "map_accuracy": round(fleet, 6), "map_accuracy_union": round(union, 6), "energy_j": round(energy, 6),
+            "score": round(composite_score(transport, fleet, energy, cfg.score), 6),
+            "messages_sent": int(ledger.sent.sum()), "messages_delivered": int(ledger.delivered.sum()),
+            "messages_dropped": dropped, "alive": int(alive.sum())}

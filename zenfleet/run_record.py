@@ -21,6 +21,8 @@ EVENTS = "events.jsonl"
 METRICS = "metrics.json"
 CONFIG = "config.toml"
 TRAJECTORY = "trajectory.csv"
+TIMELINE = "timeline.csv"
+MAPS = "maps.npz"
 METRICS_EVERY_TICKS = 50  # partial metrics snapshot period
 TRAJECTORY_COLUMNS = ("tick", "robot", "x_m", "y_m", "yaw_rad", "vx_mps", "vy_mps", "yaw_rate_radps", "action")
 
@@ -45,6 +47,7 @@ class RunFiles:
         self.path = Path(path)
         self._events = open(self.path / EVENTS, "a", buffering=1)  # noqa: SIM115  # line-buffered, closed in close
         self._trajectory = None
+        self._timeline = None
         self.n_events = 0
         self.last_tick = 0
 
@@ -67,14 +70,33 @@ class RunFiles:
     def write_metrics(self, metrics: dict[str, Any]) -> None:
         write_json_atomic(self.path / METRICS, metrics)
 
+    def timeline(self, row: dict[str, Any]) -> None:
+        """A row of timeline.csv (metrics over time, every fleet.report_every_ticks), flushed."""
+        if self._timeline is None:
+            self._timeline = open(self.path / TIMELINE, "w")  # noqa: SIM115  # closed in close
+            self._timeline.write(",".join(row) + "\n")
+        self._timeline.write(",".join(str(v) for v in row.values()) + "\n")
+        self._timeline.flush()
+
+    def save_maps(self, logodds, ground_truth, grid, alive) -> None:
+        """maps.npz: every robot's final log-odds map, the ground truth and the grid."""
+        import numpy as np
+
+        tmp = self.path / f".{MAPS}.tmp"
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, logodds=logodds, ground_truth=ground_truth, alive=alive,
+                                grid=np.array([grid.cell_m, grid.x0_m, grid.y0_m, grid.nx, grid.ny]))
+        os.replace(tmp, self.path / MAPS)
+
     @property
     def closed(self) -> bool:
         return self._events.closed
 
     def close(self) -> None:
         self._events.close()
-        if self._trajectory is not None:
-            self._trajectory.close()
+        for fh in (self._trajectory, self._timeline):
+            if fh is not None:
+                fh.close()
 
 
 class RunRecord(RunFiles):

@@ -25,6 +25,8 @@ def add_episode_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs-dir", default="runs", help="where run folders go (default: ./runs)")
     parser.add_argument("--run-id", help="name of the run folder (default: timestamp-command-seed-random)")
     parser.add_argument("--json", action="store_true", help="print the final metrics as JSON")
+    parser.add_argument("--viz", nargs="+", metavar="MODE", help="Rerun: none | save | spawn | connect URL | serve")
+    parser.add_argument("--no-figures", action="store_true", help="no PNG figures after the run")
 
 
 def resolve_config(args: argparse.Namespace, extra: list[str] = ()) -> Config:
@@ -39,6 +41,13 @@ def resolve_config(args: argparse.Namespace, extra: list[str] = ()) -> Config:
             shorthand.append(f'policy.kind="{args.policy}"')
         else:
             shorthand += ['policy.kind="network"', f"policy.path={json.dumps(args.policy)}"]
+    if args.viz:
+        mode, *rest = args.viz
+        shorthand.append(f'viz.mode="{mode}"')
+        if rest:
+            shorthand.append(f"viz.url={json.dumps(rest[0])}")
+    if getattr(args, "no_figures", False):
+        shorthand.append("viz.figures=false")
     args.overrides = [*args.overrides, *shorthand, *extra]
     cfg = config_from_args(args)
     if args.seconds is not None:  # in control steps of the configured length

@@ -30,6 +30,7 @@ class FaultCoordinator:
         self.n = n
         self.timeline = build_timeline(faults, n, mode)
         self.schedule = robot_faults(faults, n)
+        self.scheduled_links = scheduled_link_changes(faults)
         self._queued: list[ControlMessage] = []
 
     def submit(self, msg: ControlMessage) -> dict | None:
@@ -50,6 +51,7 @@ class FaultCoordinator:
         """Apply what is due at `tick`: the schedule's robot faults and every queued live command."""
         out = Boundary(tick)
         out.robot_actions = [(None, f) for f in self.schedule if f.tick == tick]
+        out.link_changes = [c for c in self.scheduled_links if c["tick"] == tick]  # already in the timeline
         queued, self._queued = self._queued, []
         for msg in queued:
             target, args = _target_args(msg)
@@ -67,6 +69,12 @@ class FaultCoordinator:
     def status(self, tick: int) -> dict:
         return {"tick": tick, "faults": self.timeline.state_at(max(tick, 0)).to_dict(),
                 "timeline": self.timeline.to_list()}
+
+
+def scheduled_link_changes(faults) -> list[dict]:
+    """The config schedule's link-level entries, as the events they become at their ticks."""
+    return [{"tick": e.tick, "action": e.action, "target": e.target, "args": list(e.args), "source": "schedule"}
+            for e in faults.schedule if e.action in LINK_ACTIONS]
 
 
 def _target_args(msg: ControlMessage) -> tuple[str, tuple[float, ...]]:

@@ -108,3 +108,16 @@ class LinkFaults:
             else:
                 chain.append(self._u(sender, receiver, k, _GOOD_TO_BAD) < p)
         return chain[tick]
+
+    def edges(self, adjacency, alive, tick: int) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+        """The communication graph of `tick`: (sender, receiver) links whose message of this tick gets through,
+        and those whose message is lost (live, unsilenced senders; live receivers)."""
+        delivered, dropped = [], []
+        n = len(adjacency)
+        for j in range(n):
+            if not alive[j] or self.silenced(j, tick):
+                continue
+            for i in range(n):
+                if adjacency[i][j] and alive[i]:
+                    (dropped if self.lost(j, i, tick) else delivered).append((j, i))
+        return delivered, dropped

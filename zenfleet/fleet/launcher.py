@@ -30,6 +30,7 @@ from zenfleet.proc import free_port
 from zenfleet.run_record import METRICS, RunRecord, cpu_flags, interrupt_on_sigterm, new_run_id
 from zenfleet.sim import add_episode_args, print_summary, resolve_config
 from zenfleet.topologies import build_topology
+from zenfleet.viz.session import VizPlan
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -118,6 +119,7 @@ class Launch:
         self.quiet = quiet
         self.run_dir = record.path
         self.children = Children(self.run_dir / "logs")
+        self.viz = VizPlan(cfg, self.run_dir)
         self.progress: dict = {}
         self.robot_args: dict[str, list[str]] = {}
         self.operator: Bus | None = None
@@ -145,8 +147,9 @@ class Launch:
             config_path = str(self.run_dir / "config.toml")
             self.children.spawn("router", ["router", "--config", str(files["router"])])
             self.children.wait_ready(["router"], cfg.fleet.startup_timeout_s)
+            self.viz.start()
             self.children.spawn("world", ["world", "--config", config_path, "--credentials", str(files["world"]),
-                                          "--run-dir", str(self.run_dir)])
+                                          "--run-dir", str(self.run_dir), *self.viz.cli_args("world")])
             self.children.wait_ready(["world"], cfg.fleet.startup_timeout_s)
             operator = read_credentials(files["operator"])
             self.operator = Bus(client_config(self.endpoint, operator["user"], operator["password"]))
@@ -155,7 +158,7 @@ class Launch:
             for i in range(n):
                 name = robot_subject(i)
                 self.robot_args[name] = ["robot", "--id", str(i), "--config", config_path,
-                                         "--credentials", str(files[name])]
+                                         "--credentials", str(files[name]), *self.viz.cli_args(name)]
                 if i in self.external or i in dropped:
                     continue
                 self.children.spawn(name, self.robot_args[name])
@@ -173,6 +176,7 @@ class Launch:
             status, error, code = "failed", str(exc), 1
         finally:
             self._teardown()
+            self._finish_viz()
         metrics = self._metrics()
         if status == "completed" and not metrics.get("ledger_ok", False):
             status, error, code = "invalid", "the message ledger does not balance", 1
@@ -269,6 +273,18 @@ class Launch:
         while time.monotonic() < deadline and any(kids[r].proc.poll() is None for r in robots):
             self.children.poll_lines(0.05)
         self.children.stop_all([*robots, "router"] if "router" in kids else robots)
+
+    def _finish_viz(self) -> None:
+        """One recording.rrd from the processes' parts (save mode), even of a cut-short run."""
+        if not self.viz.enabled:
+            return
+        try:
+            out = self.viz.finish()
+            if out is not None:
+                self.record.event("recording_saved", self.progress.get("tick", 0), path=str(out))
+        except (OSError, RuntimeError) as exc:
+            self.record.event("recording_failed", self.progress.get("tick", 0), error=str(exc))
+            print(f"zenfleet run: could not merge the Rerun recordings: {exc}", file=sys.stderr)
 
     def _metrics(self) -> dict:
         try:

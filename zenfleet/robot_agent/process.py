@@ -44,6 +44,7 @@ from zenfleet.proc import name_process, report_resources
 from zenfleet.robot_agent.brain import RobotBrains
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
 from zenfleet.topologies import build_topology
+from zenfleet.viz import recorder_kwargs
 from zenfleet.world_server.frame import SensorFrame
 
 WORLD_GRACE_S = 1.0  # the world's token may blink while this robot's own link reconnects
@@ -54,7 +55,8 @@ class Stop(Exception):
 
 
 class RobotProcess:
-    def __init__(self, cfg: Config, robot_id: int, creds: dict, connect: str | None = None, backend: str = "numpy"):
+    def __init__(self, cfg: Config, robot_id: int, creds: dict, connect: str | None = None, backend: str = "numpy",
+                 viz_target: dict | None = None):
         self.cfg = cfg
         self.i = robot_id
         self.run_id = creds["run"]
@@ -88,6 +90,13 @@ class RobotProcess:
         self.done = False
         self.late_messages = 0
         self.timing = {"ticks": 0, "wait_s": 0.0, "work_s": 0.0, "cpu_s": 0.0}
+        self.viz = None
+        self.viz_logged = False
+        if viz_target is not None:
+            from zenfleet.viz.recorder import RobotRecorder
+
+            self.viz = RobotRecorder(self.run_id, n, robot_id, batch_ticks=25 if "save_path" in viz_target else 5,
+                                     **viz_target)
         self.bus = Bus(client_config(connect or creds["connect"], creds["user"], creds["password"]))
         self.bus.subscribe(keys.sensors(self.run_id, robot_id))
         for j in self.senders:
@@ -203,19 +212,33 @@ class RobotProcess:
             self._wait_for_neighbours(tick)
         self.timing["wait_s"] += time.perf_counter() - t0
         now = tick if lockstep else time.monotonic()
+        heard = lost = 0
         for key in sorted(k for k, entry in self.buffer.items() if entry[2] <= now and k[0] < tick):
             payload, msg, _ = self.buffer.pop(key)
             delivered = self.path.arrive(key[1], self.i, payload, decoded=msg)
             if delivered is not None:
                 self.brains.hear(0, delivered)
+                heard += 1
+            else:
+                lost += 1
         frame = SensorFrame(tick, bundle.time_s, bundle.lidar_m[None], bundle.odom_pose[None],
                             bundle.odom_delta[None], np.array([bundle.gyro_radps]), bundle.accel_mps2[None],
                             bundle.box_visible[None], bundle.box_range_m[None], bundle.box_bearing_rad[None])
         self.brains.sense(frame, tick)
         self.last_tick = tick
+        if self.viz is not None:
+            self.viz.received(tick, bundle.time_s, heard, lost)
+            if tick % self.cfg.viz.map_every_ticks == 0 or bundle.final or not self.viz_logged:
+                # the first tick too, and flushed: a robot killed early still leaves its part of the recording
+                self.viz_logged = True
+                self.viz.at(tick, bundle.time_s)
+                self.viz.map(self.brains.maps.classes(0), self.brains.grid.shape)
+                self.viz.flush()
         if bundle.final:
-            self._report(tick)
+            self._report(tick, final=True)
             return
+        if tick % self.cfg.fleet.report_every_ticks == 0:  # before this tick's action: the world has it in time
+            self._report(tick)
         obs = self.brains.observation()
         uniforms = self.rng.random(N_UNIFORMS)[None]
         actions, intents = self.controller.act(self.brains, frame, obs, uniforms)
@@ -260,10 +283,12 @@ class RobotProcess:
                 return
             self._pump(0.02)
 
-    def _report(self, tick: int) -> None:
-        for key in sorted(self.buffer):  # still delayed at the end: lost in flight
-            self.path.lost_in_flight(key[1], self.i)
-        self.buffer.clear()
+    def _report(self, tick: int, final: bool = False) -> None:
+        """The map and this robot's side of the ledger, for the timeline and (final) the run's metrics."""
+        if final:
+            for key in sorted(self.buffer):  # still delayed at the end: lost in flight
+                self.path.lost_in_flight(key[1], self.i)
+            self.buffer.clear()
         received = np.stack([self.ledger.delivered[:, self.i], self.ledger.dropped_fault[:, self.i],
                              self.ledger.dropped_invalid[:, self.i], self.ledger.bytes_delivered[:, self.i]], axis=1)
         sent = np.stack([self.ledger.sent[self.i], self.ledger.bytes_sent[self.i]], axis=1)
@@ -279,6 +304,8 @@ class RobotProcess:
                   f"({t['cpu_s'] * per:.2f} ms CPU, {t['wait_s'] * per:.2f} ms waiting for neighbours); "
                   f"{self.late_messages} late messages", file=sys.stderr)
         report_resources(f"robot_{self.i:02d}")
+        if self.viz is not None:
+            self.viz.close()
         self.bus.close()
 
 
@@ -289,6 +316,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--credentials", required=True, help="RUN/zenoh/credentials/robot_NN.json")
     parser.add_argument("--connect", help="router endpoint, e.g. tcp/10.0.0.5:7447 (default: from credentials)")
     parser.add_argument("--backend", choices=("numpy", "torch"), help="policy inference (default: fleet.backend)")
+    parser.add_argument("--viz-save", metavar="PATH", help="write this robot's Rerun stream to PATH")
+    parser.add_argument("--viz-url", metavar="URL", help="stream to a Rerun viewer or hub at URL")
     args = parser.parse_args(argv)
     name_process(f"zf-robot-{args.id}")
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -307,7 +336,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     try:
-        robot = RobotProcess(cfg, args.id, creds, args.connect, args.backend or cfg.fleet.backend)
+        robot = RobotProcess(cfg, args.id, creds, args.connect, args.backend or cfg.fleet.backend,
+                             recorder_kwargs(args.viz_save, args.viz_url))
     except ConfigError as exc:
         print(f"zenfleet robot: {exc}", file=sys.stderr)
         return 2

@@ -17,6 +17,7 @@ from zenfleet.comm.local import LocalTransport
 from zenfleet.comm.messages import MessageLimits, encode_robot_message
 from zenfleet.comm.receive import LinkFilter, ReceivePath
 from zenfleet.config.schema import Config
+from zenfleet.fault_injection.coordinator import scheduled_link_changes
 from zenfleet.fault_injection.links import LinkFaults
 from zenfleet.fault_injection.plan import build_timeline, dropped_robots, robot_faults
 from zenfleet.grid import arena_grid
@@ -59,6 +60,7 @@ class FleetBatch:
         self.hung_until = np.full((n_envs, n), -1, dtype=np.int64)  # -1: not hung; huge: until revived
         self.faults = [LinkFaults(0, build_timeline(cfg.faults, n)) for _ in range(n_envs)]
         self.robot_faults = robot_faults(cfg.faults, n)
+        self.link_changes = scheduled_link_changes(cfg.faults)
         self.brains = RobotBrains(cfg, np.tile(np.arange(n), n_envs), np.tile(self.topology.adjacency.sum(1), n_envs))
         self.obs = np.zeros((n_envs, n, OBS_DIM), dtype=np.float32)
         self.frame: SensorFrame | None = None  # (B*N, ...) rows, what controllers read
@@ -158,6 +160,9 @@ class FleetBatch:
         for i in np.flatnonzero((self.hung_until[b] >= 0) & (self.hung_until[b] <= tick)):
             self._set_active(b, int(i), True, "robot_resumed", tick)
             self.hung_until[b, i] = -1
+        for change in self.link_changes:  # already in the fault timeline: recorded here as they take effect
+            if change["tick"] == tick:
+                self.events[b].append({"kind": "fault", **change})
         for fault in self.robot_faults:
             if fault.tick != tick:
                 continue

@@ -35,15 +35,19 @@ from zenfleet.comm.messages import (
 from zenfleet.comm.zenoh_session import Bus, client_config
 from zenfleet.config import Config, ConfigError, load_config
 from zenfleet.fault_injection.coordinator import FaultCoordinator
+from zenfleet.fault_injection.links import LinkFaults
 from zenfleet.fault_injection.plan import dropped_robots
-from zenfleet.metrics import fleet_metrics
+from zenfleet.metrics import fleet_metrics, timeline_row
 from zenfleet.proc import name_process, report_resources
 from zenfleet.run_record import METRICS_EVERY_TICKS, RunFiles, _jsonable
 from zenfleet.topologies import build_topology
+from zenfleet.viz import recorder_kwargs
 from zenfleet.world_server.frame import SensorFrame
 from zenfleet.world_server.world import World
 
 STOP = int(Action.STOP)
+_NO_REPORT = RobotReport(-1, -1, np.zeros(0, np.float32), np.zeros((0, 4), np.int64), np.zeros((0, 2), np.int64))
+
 
 
 class Stop(Exception):
@@ -51,7 +55,8 @@ class Stop(Exception):
 
 
 class WorldServer:
-    def __init__(self, cfg: Config, creds: dict, run_dir: Path, connect: str | None = None):
+    def __init__(self, cfg: Config, creds: dict, run_dir: Path, connect: str | None = None,
+                 viz_target: dict | None = None):
         self.cfg = cfg
         self.run_id = creds["run"]
         self.n = cfg.world.n_robots
@@ -63,6 +68,12 @@ class WorldServer:
         self.adjacency = (self.topology.after_dropout(self.expected, cfg.topology.dropout_mode) if self.dropped
                           else self.topology.adjacency)
         self.faults = FaultCoordinator(cfg.faults, self.n, cfg.fleet.mode)
+        self.links = LinkFaults(cfg.seed, self.faults.timeline)  # the same fates the robots decide: for viz
+        self.viz = None
+        if viz_target is not None:
+            from zenfleet.viz.session import WorldViz
+
+            self.viz = WorldViz(cfg, creds["run"], viz_target, self.world.ground_truth_map, self.world.grid)
         self.acted: frozenset[int] = frozenset()
         # Lost at some point (killed, or its link dropped): its side of the ledger is incomplete.
         self.restarted = np.zeros(self.n, dtype=bool)
@@ -85,6 +96,12 @@ class WorldServer:
         self.started_wall: float | None = None
         self.timing = {"publish_s": 0.0, "wait_s": 0.0, "step_s": 0.0}
 
+    def _event(self, kind: str, tick: int, **fields) -> None:
+        """events.jsonl, and the Rerun recording when there is one."""
+        self.files.event(kind, tick, **fields)
+        if self.viz is not None:
+            self.viz.events(tick, [{"kind": kind, **fields}], self.world.robot_poses())
+
     # --- messages --------------------------------------------------------------------------------------
 
     def _pump(self, timeout_s: float) -> None:
@@ -102,7 +119,7 @@ class WorldServer:
                 self.alive[robot] = m.kind == "alive"
                 self.ever_alive[robot] |= self.alive[robot]
                 if self.started_wall is not None and was != self.alive[robot]:
-                    self.files.event("robot_lost" if was else "robot_back", max(self.world.tick, 0), robot=robot,
+                    self._event("robot_lost" if was else "robot_back", max(self.world.tick, 0), robot=robot,
                                      t_mono=time.monotonic())
                     # Messages in flight while its link was down were lost in transport, unaccountably.
                     self.restarted[robot] |= bool(was)
@@ -135,7 +152,7 @@ class WorldServer:
                        "dropped": self.dropped, **self.faults.status(self.world.tick)})
             return
         refusal = self.faults.submit(msg)
-        self.files.event("fault_requested", max(self.world.tick, 0), seq=msg.seq, command=msg.command,
+        self._event("fault_requested", max(self.world.tick, 0), seq=msg.seq, command=msg.command,
                          args=msg.args, accepted=refusal is None)
         if refusal is not None:
             self._ack(refusal)
@@ -151,7 +168,7 @@ class WorldServer:
             update = {"tick": tick, "timeline": self.faults.timeline.to_list()}
             self.bus.put(keys.world(self.run_id, "faults"), json.dumps(update).encode())
         for change in b.link_changes:
-            self.files.event("fault", tick, **change)
+            self._event("fault", tick, **{k: v for k, v in change.items() if k != "tick"})
         for seq, fault in b.robot_actions:
             ok, detail = self._robot_fault(tick, seq, fault)
             if seq is not None:
@@ -165,7 +182,7 @@ class WorldServer:
         sent = time.monotonic()
         self.bus.put(keys.world(self.run_id, "process"), json.dumps(
             {"seq": seq, "action": fault.action, "robot": r, "args": list(fault.args), "tick": tick}).encode())
-        self.files.event("robot_fault", tick, action=fault.action, robot=r, args=list(fault.args),
+        self._event("robot_fault", tick, action=fault.action, robot=r, args=list(fault.args),
                          source="schedule" if seq is None else "live", t_mono=sent)
         if fault.action == "hang":  # noticed when its lease runs out (robot_lost)
             return True, {}
@@ -173,11 +190,11 @@ class WorldServer:
         timeout = 5.0 if fault.action == "kill" else self.cfg.fleet.startup_timeout_s
         while self.alive[r] != want_alive:
             if time.monotonic() - sent > timeout:
-                self.files.event("robot_fault_failed", tick, action=fault.action, robot=r)
+                self._event("robot_fault_failed", tick, action=fault.action, robot=r)
                 return False, {"error": f"robot {r} not {'back' if want_alive else 'gone'} within {timeout} s"}
             self._pump(0.005)
         latency_ms = round((time.monotonic() - sent) * 1e3, 3)
-        self.files.event("robot_killed" if fault.action == "kill" else "robot_revived", tick, robot=r,
+        self._event("robot_killed" if fault.action == "kill" else "robot_revived", tick, robot=r,
                          latency_ms=latency_ms)
         return True, {"latency_ms": latency_ms}
 
@@ -205,10 +222,10 @@ class WorldServer:
         frame = self.world.reset(cfg.seed)
         self.started_wall = time.perf_counter()
         print(f"STARTED {json.dumps({'tick': 0})}", flush=True)
-        self.files.event("episode_started", 0, seed=cfg.seed, topology=self.topology.name, mode=cfg.fleet.mode,
+        self._event("episode_started", 0, seed=cfg.seed, topology=self.topology.name, mode=cfg.fleet.mode,
                          robot_poses=self.world.robot_poses(), box_poses=self.world.box_poses())
         if self.dropped:
-            self.files.event("dropout", 0, robots=self.dropped, mode=cfg.topology.dropout_mode)
+            self._event("dropout", 0, robots=self.dropped, mode=cfg.topology.dropout_mode)
         last = np.full(self.n, STOP, dtype=np.int64)
         period = cfg.world.ctrl_dt_s / cfg.fleet.rtf
         for _ in range(steps):
@@ -226,14 +243,21 @@ class WorldServer:
             acts[~self.alive] = STOP
             self.acted = frozenset(int(i) for i in np.flatnonzero(self.alive) if self._action_for(i, tick) is not None)
             last = acts
-            self.files.trajectory(tick, self.world.robot_poses(), self.world.robot_velocities(), acts)
+            poses = self.world.robot_poses()
+            self.files.trajectory(tick, poses, self.world.robot_velocities(), acts)
+            if tick % cfg.fleet.report_every_ticks == 0:  # reports of this tick came before the actions
+                self._timeline(tick)
+            if self.viz is not None:
+                self.links.set_timeline(self.faults.timeline)
+                self.viz.tick(tick, poses, self.world.box_poses(), self.world.delivered, self.alive, frame.lidar_m,
+                              self.links.edges(self.adjacency, self.alive, tick))
             result = self.world.step(acts)
             self.timing["publish_s"] += t1 - t0
             self.timing["wait_s"] += t2 - t1
             self.timing["step_s"] += time.perf_counter() - t2
             frame = result.sensors
             for event in result.events:
-                self.files.event(**event)
+                self._event(**event)
             if self.world.tick % cfg.fleet.progress_every_ticks == 0 or self.world.done:
                 self._progress()
             if self.world.tick % METRICS_EVERY_TICKS == 0:
@@ -255,7 +279,7 @@ class WorldServer:
             if now - start > fleet.action_timeout_s:
                 for i in pending:
                     self.misses[i] += 1
-                    self.files.event("action_missing", tick, robot=int(i))
+                    self._event("action_missing", tick, robot=int(i))
                 break
             if now >= resend_at:  # a sensor bundle may have gone out before the robot's subscription landed
                 self._publish(frame, pending)
@@ -305,11 +329,16 @@ class WorldServer:
         self._publish(frame, live, final=True)
         deadline = time.monotonic() + self.cfg.fleet.report_timeout_s
         resend_at = time.monotonic() + 1.0
-        while any(int(i) not in self.reports for i in np.flatnonzero(self.alive)):
+        final = self.world.tick
+
+        def waiting() -> list[int]:
+            return [int(i) for i in np.flatnonzero(self.alive) if self.reports.get(int(i), _NO_REPORT).tick != final]
+
+        while waiting():
             if time.monotonic() > deadline:
                 break
             if time.monotonic() > resend_at:
-                self._publish(frame, [i for i in np.flatnonzero(self.alive) if int(i) not in self.reports], True)
+                self._publish(frame, waiting(), True)
                 resend_at = time.monotonic() + 1.0
             self._pump(0.05)
         wall = time.perf_counter() - self.started_wall
@@ -318,18 +347,20 @@ class WorldServer:
             "mode": self.cfg.fleet.mode, "rtf": self.cfg.fleet.rtf, "wall_time_s": round(wall, 4),
             "real_time_factor": round(self.world.time_s / wall, 2) if wall > 0 else None,
             "missed_deadlines": int(self.misses.sum()), "missed_ticks_per_robot": self.misses.tolist(),
-            "terminated": bool(self.world.delivered.all()), "reports_missing": sorted(
-                int(i) for i in np.flatnonzero(self.ever_alive) if int(i) not in self.reports),
+            "terminated": bool(self.world.delivered.all()), "reports_missing": waiting(),
             "invalid_at_world": dict(self.invalid),
             "world_ms_per_tick": {k.removesuffix("_s"): round(v / max(self.world.tick, 1) * 1e3, 4)
                                   for k, v in self.timing.items()},
         }
         self.files.write_metrics(metrics)
+        self._timeline(final)
+        logodds, _, _, reported = self._joined()
+        self.files.save_maps(logodds, self.world.ground_truth_map, self.world.grid, reported)
         return metrics
 
-    def metrics(self) -> dict:
-        """fleet_metrics from the robots' reports: their maps, and the ledger joined from both ends (what
-        each robot sent, what each received)."""
+    def _joined(self):
+        """The robots' latest reports joined: maps (N, cells), the ledger from both ends (what each robot sent,
+        what each received), rejection counts, and who reported."""
         n, n_cells = self.n, self.world.grid.nx * self.world.grid.ny
         ledger = MessageLedger(n)
         logodds = np.zeros((n, n_cells), dtype=np.float32)
@@ -343,13 +374,33 @@ class WorldServer:
                 rejected[reason] = rejected.get(reason, 0) + count
         reported = np.zeros(n, dtype=bool)
         reported[list(self.reports)] = True
+        return logodds, ledger, rejected, reported
+
+    def _timeline(self, tick: int) -> None:
+        """A timeline.csv row from the reports of this tick (robots report every fleet.report_every_ticks)."""
+        current = {i: r for i, r in self.reports.items() if r.tick == tick}
+        if not current:
+            return
+        logodds, ledger, _, _ = self._joined()
+        alive = np.zeros(self.n, dtype=bool)
+        alive[list(current)] = True
+        row = timeline_row(self.cfg, tick=tick, logodds=logodds, ground_truth=self.world.ground_truth_map,
+                           alive=alive, delivered=self.world.delivered, ledger=ledger)
+        self.files.timeline(row)
+        if self.viz is not None:
+            self.viz.metrics(row)
+
+    def metrics(self) -> dict:
+        """fleet_metrics from the robots' final reports."""
+        logodds, ledger, rejected, reported = self._joined()
         # A robot that was killed (its process, and its counts, started over) or never reported has only part
         # of its side of the ledger: links touching it cannot be checked, the others must balance.
         complete = reported & ~self.restarted
         out = fleet_metrics(
             self.cfg, tick=self.world.tick, seed=self.cfg.seed, topology=self.topology.name,
             box_colours=self.world.box_colours, delivered=self.world.delivered, logodds=logodds,
-            ground_truth=self.world.ground_truth_map, ledger=ledger, rejected=rejected, alive=reported,
+            ground_truth=self.world.ground_truth_map, ledger=ledger, rejected=rejected,
+            alive=reported & self.alive,  # a killed robot's last report is not a live robot's map
             adjacency=self.adjacency,
         )
         checkable = complete[:, None] & complete[None, :]
@@ -363,6 +414,8 @@ class WorldServer:
         return out
 
     def close(self) -> None:
+        if self.viz is not None:
+            self.viz.close()
         self.files.close()
         report_resources("world")
         self.bus.close()
@@ -375,6 +428,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--run-dir", required=True, help="the run folder to write into")
     parser.add_argument("--connect", help="router endpoint, e.g. tcp/10.0.0.5:7447 (default: from credentials)")
     parser.add_argument("--steps", type=int, help="control steps (default: world.episode_steps)")
+    parser.add_argument("--viz-save", metavar="PATH", help="write this process's Rerun stream to PATH")
+    parser.add_argument("--viz-url", metavar="URL", help="stream to a Rerun viewer or hub at URL")
     args = parser.parse_args(argv)
     name_process("zf-world")
     try:
@@ -389,11 +444,15 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    server = WorldServer(cfg, creds, Path(args.run_dir), args.connect)
+    server = WorldServer(cfg, creds, Path(args.run_dir), args.connect, recorder_kwargs(args.viz_save, args.viz_url))
     print("READY world", flush=True)
     try:
         server.wait_for_robots()
         metrics = server.run(args.steps or cfg.world.episode_steps)
+        if cfg.viz.figures:
+            from zenfleet.viz.figures import write_figures
+
+            write_figures(args.run_dir)
         print(f"DONE {json.dumps({'tick': metrics['tick'], 'ledger_ok': metrics['ledger_ok']})}", flush=True)
         return 0
     except Stop:
