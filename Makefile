@@ -29,6 +29,8 @@ bench: $(STAMP)
 	$(BIN)/python bench/fleet_episode.py
 	$(BIN)/python bench/faults.py
 	$(BIN)/python bench/viz_cost.py
+	$(BIN)/python bench/train_throughput.py
+	$(BIN)/python bench/grid.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check zenfleet tests bench

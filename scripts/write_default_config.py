@@ -29,6 +29,7 @@ COMMENTS = {
     "[fleet]": "zenfleet run: lockstep (deterministic) or realtime (paced at rtf); timeouts of the protocol.",
     "[faults]": "Receiver-side link faults, pre-run dropout; [[faults.links]] and [[faults.schedule]] (README).",
     "[viz]": "Rerun: none | save | spawn | connect (url) | serve; logging rates; PNG figures after the run.",
+    "[train]": "zenfleet train: PPO with a centralised critic; the paper's hyperparameters (README, Training).",
     "[score]": "score = transport * w_trans + map_accuracy_pct * w_map - energy_j * w_energy (paper 4.8).",
 }
 

@@ -10,6 +10,9 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("zenfleet.fleet.launcher", "the distributed fleet: router, world and one process per robot"),
     "sim": ("zenfleet.sim", "one in-process episode (the twin: same world, brains and comm, no Zenoh)"),
+    "train": ("zenfleet.training.cli", "train a policy with PPO and a centralised critic (checkpoints for --policy)"),
+    "grid": ("zenfleet.experiments.cli", "run an experiment grid (topology x size x sweeps x seeds) into one table"),
+    "report": ("zenfleet.report.cli", "write the analyses of a grid's results as markdown and HTML"),
     "fault": ("zenfleet.fault_injection.cli", "inject a fault into a running fleet (loss, cut, kill, ...)"),
     "view": ("zenfleet.viz.view", "open a saved run's Rerun recording (or take a screenshot of it)"),
     "config": ("zenfleet.config.cli", "print the resolved configuration, or the error in it"),

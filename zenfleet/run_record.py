@@ -125,6 +125,21 @@ class RunRecord(RunFiles):
         write_json_atomic(path / MANIFEST, self.manifest)
         super().__init__(path)
 
+    @classmethod
+    def reopen(cls, path: str | Path, argv: list[str]) -> RunRecord:
+        """An existing run folder taken up again (a resumed training run): status back to "running", the
+        resumption noted in the manifest, events appended."""
+        self = cls.__new__(cls)
+        path = Path(path)
+        self.manifest = json.loads((path / MANIFEST).read_text())
+        self.run_id = self.manifest["run_id"]
+        resumed = [*self.manifest.get("resumed", []), {"at": _now(), "argv": argv, "pid": os.getpid()}]
+        self.manifest.update(status="running", resumed=resumed)
+        self.manifest.pop("finished_at", None)
+        RunFiles.__init__(self, path)
+        write_json_atomic(path / MANIFEST, self.manifest)
+        return self
+
     def update_manifest(self, **fields: Any) -> None:
         self.manifest.update(fields)
         write_json_atomic(self.path / MANIFEST, self.manifest)

@@ -66,3 +66,16 @@ def test_a_distant_non_neighbour_does_not_leak_into_the_observation():
     _, map_c = _run((4.5, 4.5, 0.0), 1, observer=8)
     _, map_d = _run((3.9, 4.6, 2.0), 1, observer=8)
     assert np.array_equal(map_c[0], map_d[0]) and not np.array_equal(map_c[1], map_d[1])
+
+
+def test_a_fleet_of_one_or_two_reports_absent_neighbours():
+    for n in (1, 2):
+        env = FleetEnv(make_config(f"world.n_robots={n}", 'topology.name="fc"'))
+        env.reset(0)
+        for _ in range(3):
+            env.step_arrays(np.zeros(n, dtype=np.int64))
+        near = env.obs[:, ob.SLICES["neighbours_near"]].reshape(n, 2, 4)
+        assert near.shape == (n, 2, 4) and np.isfinite(env.obs).all()
+        np.testing.assert_array_equal(near[:, n - 1], np.tile([1.0, 0.0, 0.0, 1.0], (n, 1)))  # the missing slot
+        if n == 2:
+            assert (near[:, 0, 0] < 1.0).all()  # the other robot is heard

@@ -29,6 +29,7 @@ from zenfleet.config.schema import (
     RobotConfig,
     ScoreConfig,
     TopologyConfig,
+    TrainConfig,
     VizConfig,
     WorldConfig,
 )
@@ -42,7 +43,8 @@ def validated(cfg: Config) -> Config:
 __all__ = [
     "PALETTE", "ArenaConfig", "BoxConfig", "BoxDetectorConfig", "CommConfig", "Config", "ConfigError",
     "FaultsConfig", "FleetConfig", "GoalZoneConfig", "ImuConfig", "LidarConfig", "MappingConfig", "ObstacleConfig",
-    "OdometryConfig", "PolicyConfig", "Rect", "RobotConfig", "ScoreConfig", "TopologyConfig", "VizConfig",
+    "OdometryConfig", "PolicyConfig", "Rect", "RobotConfig", "ScoreConfig", "TopologyConfig", "TrainConfig",
+    "VizConfig",
     "WorldConfig", "apply_override",
     "config_from_dict", "config_to_dict", "dumps_toml", "load_config", "save_config", "validated",
 ]

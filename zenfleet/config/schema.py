@@ -216,6 +216,55 @@ class VizConfig:
 
 
 @dataclass(frozen=True)
+class TrainConfig:
+    """PPO with a centralised critic (`zenfleet train`): the paper's hyperparameters (SPEC, Policy and
+    training). An env step is one control step of one fleet (N agent steps)."""
+
+    steps: int = 2_000_000  # env steps per condition
+    n_envs: int = 16  # fleets stepped together
+    threads: int = 2  # MuJoCo batch threads (and torch's)
+    rollout_steps: int = 50  # control steps per fleet between updates
+    episode_steps: int = 0  # training episodes truncated here (0: world.episode_steps), value bootstrapped
+    epochs: int = 10
+    minibatch: int = 256  # agent samples per minibatch (whole fleet steps: minibatch // N of them)
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    entropy_coef: float = 0.01
+    value_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    policy_lr: float = 3e-4  # linear warm-up over warmup_frac of the updates, then cosine to 0
+    value_lr: float = 1e-3  # constant
+    warmup_frac: float = 0.1
+    adam_beta1: float = 0.9
+    adam_beta2: float = 0.999
+    adam_eps: float = 1e-8
+    critic_hidden: int = 512  # state -> critic_hidden -> critic_hidden -> 1
+    master_seed: int = 42  # condition seeds derive from it and (topology, hidden)
+    dropout_max: float = 0.0  # each training episode drops a uniform [0, dropout_max] share of robots
+    eval_every_steps: int = 100_000  # evaluation on fixed seeds (0: only at the end)
+    eval_seeds: tuple[int, ...] = (1000, 1001, 1002)
+    eval_episode_steps: int = 0  # 0: world.episode_steps
+    checkpoint_every_steps: int = 50_000
+
+    def validate(self) -> None:
+        for name in ("steps", "n_envs", "threads", "rollout_steps", "epochs", "minibatch", "critic_hidden"):
+            require(getattr(self, name) >= 1, name, f"must be >= 1 (got {getattr(self, name)})")
+        for name in ("episode_steps", "eval_every_steps", "eval_episode_steps", "checkpoint_every_steps",
+                     "master_seed"):
+            require(getattr(self, name) >= 0, name, f"must be >= 0 (got {getattr(self, name)})")
+        for name in ("gamma", "gae_lambda", "warmup_frac", "adam_beta1", "adam_beta2"):
+            require(0.0 <= getattr(self, name) <= 1.0, name, f"must be in [0, 1] (got {getattr(self, name)})")
+        require(0.0 <= self.dropout_max < 1.0, "dropout_max", f"must be in [0, 1) (got {self.dropout_max})")
+        for name in ("clip", "policy_lr", "value_lr", "adam_eps", "max_grad_norm"):
+            require_positive(getattr(self, name), name)
+        for name in ("entropy_coef", "value_coef"):
+            require_non_negative(getattr(self, name), name)
+        require(len(self.eval_seeds) >= 1, "eval_seeds", "needs at least one seed")
+        require(all(s >= 0 for s in self.eval_seeds), "eval_seeds", "seeds must be >= 0")
+
+
+@dataclass(frozen=True)
 class Config:
     """Root of the configuration: everything a run needs, saved resolved into every run folder."""
 
@@ -229,6 +278,7 @@ class Config:
     fleet: FleetConfig = field(default_factory=FleetConfig)
     faults: FaultsConfig = field(default_factory=FaultsConfig)
     viz: VizConfig = field(default_factory=VizConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
 
     def validate(self) -> None:
         require(self.seed >= 0, "seed", f"must be >= 0 (got {self.seed})")

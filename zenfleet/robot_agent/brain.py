@@ -101,10 +101,16 @@ class RobotBrains:
         recent[np.arange(len(self.ids)), self.ids] = False
         dist, bearing = ob.relative(self.odom, self.neighbours.pose[..., :2])
         dist = np.where(recent, dist, np.inf)
+        heard = self.neighbours.heard_tick
+        if dist.shape[1] < 2:  # a fleet of one: pad with absent neighbours
+            pad = 2 - dist.shape[1]
+            dist = np.pad(dist, ((0, 0), (0, pad)), constant_values=np.inf)
+            bearing = np.pad(bearing, ((0, 0), (0, pad)))
+            heard = np.pad(heard, ((0, 0), (0, pad)))
         order = np.argsort(dist, axis=1, kind="stable")[:, :2]
         rows = np.arange(len(self.ids))[:, None]
         d, b = dist[rows, order], bearing[rows, order]
-        age = (tick[:, None] - self.neighbours.heard_tick[rows, order]) / memory
+        age = (tick[:, None] - heard[rows, order]) / memory
         present = np.isfinite(d)
         size = self.cfg.world.arena.size_m
         feats = np.stack([np.where(present, np.clip(d / size, 0, 1), 1.0), np.where(present, np.cos(b), 0.0),

@@ -35,6 +35,7 @@ STOP = 3
 class FleetStep:
     obs: np.ndarray  # (B, N, 81) float32
     reward: np.ndarray  # (B,) team reward: the change of the composite score
+    reward_terms: np.ndarray  # (B, 3) its parts: w_trans x delivered, w_map x map gain (%), -w_energy x J
     terminated: np.ndarray  # (B,) every box delivered
     truncated: np.ndarray  # (B,) step limit
     events: list[list[dict]]  # per fleet: task events of this step
@@ -71,7 +72,7 @@ class FleetBatch:
         self.transports: list[LocalTransport] = []
         for b in range(n_envs):
             self._new_comm(b)
-        self._score = np.zeros(n_envs)
+        self._terms = np.zeros((n_envs, 3))  # transport, map accuracy %, energy J: the score's terms now
 
     def _new_comm(self, b: int) -> None:
         self.ledgers[b] = MessageLedger(self.n)
@@ -113,7 +114,7 @@ class FleetBatch:
             self.base_adjacency[b] = self.adjacency[b]
         self._sense(frame)
         for b in ids:
-            self._score[b] = self._current_score(b)
+            self._terms[b] = self._current_terms(b)
         return self.obs
 
     def step(self, actions: np.ndarray, intents: np.ndarray | None = None) -> FleetStep:
@@ -140,12 +141,12 @@ class FleetBatch:
                 for msg in inbox[i]:
                     self.brains.hear(base + int(i), msg)
         self._sense(result.sensors)
-        reward = np.zeros(self.n_envs)
-        for b in range(self.n_envs):
-            score = self._current_score(b)
-            reward[b] = score - self._score[b]
-            self._score[b] = score
-        return FleetStep(self.obs, reward, result.terminated.copy(), result.truncated.copy(), result.events)
+        terms = np.stack([self._current_terms(b) for b in range(self.n_envs)])
+        w = self.cfg.score
+        parts = (terms - self._terms) * np.array([w.w_trans, w.w_map, -w.w_energy])
+        self._terms = terms
+        return FleetStep(self.obs, parts.sum(axis=1), parts, result.terminated.copy(), result.truncated.copy(),
+                         result.events)
 
     def _sense(self, frame: SensorFrame) -> None:
         flat = SensorFrame(np.repeat(frame.tick, self.n), np.repeat(frame.time_s, self.n),
@@ -213,11 +214,19 @@ class FleetBatch:
         """(N,) each robot's map accuracy in [0, 1]."""
         return map_accuracy(self.brains.maps.classes(self.rows(b)), self.world.ground_truth_map)
 
-    def _current_score(self, b: int) -> float:
+    def _current_terms(self, b: int) -> np.ndarray:
+        """The score's terms of fleet b now: boxes delivered, mean map accuracy of live robots (%), energy (J)."""
         alive = self.alive[b]
         acc = self.map_accuracy(b)[alive].mean() * 100 if alive.any() else 0.0
-        return composite_score(float(self.world.delivered()[b].sum()), acc, float(self.paths[b].energy_j.sum()),
-                               self.cfg.score)
+        return np.array([float(self.world.delivered()[b].sum()), acc, float(self.paths[b].energy_j.sum())])
+
+    def score_terms(self, b: int) -> tuple[float, float, float]:
+        """(boxes delivered, mean map accuracy %, energy J) of fleet b after its last step."""
+        transport, map_pct, energy_j = self._terms[b]
+        return float(transport), float(map_pct), float(energy_j)
+
+    def score(self, b: int) -> float:
+        return composite_score(*self._terms[b], self.cfg.score)
 
     def metrics(self, b: int = 0) -> dict:
         return fleet_metrics(

@@ -275,3 +275,14 @@ class RobotRecorder(Recorder):
         for k, name in ((2, "delivered"), (3, "dropped")):
             self.rec.send_columns(f"robots/{self.robot}/received/{name}", indexes=index,
                                   columns=rr.Scalars.columns(scalars=[float(r[k]) for r in rows]))
+
+
+class TrainingRecorder(Recorder):
+    """Training curves (`zenfleet train --viz ...`): scalars on an `env_step` timeline under train/ and eval/."""
+
+    def __init__(self, run_id: str, **kw):
+        super().__init__(run_id, 0, send_properties=False, **kw)
+
+    def log(self, env_steps: int, values: dict[str, float], prefix: str) -> None:
+        self.rec.set_time("env_step", sequence=int(env_steps))
+        self.scalars(values, prefix)

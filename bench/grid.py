@@ -1,0 +1,70 @@
+"""Experiment-grid throughput: runs per hour in distributed (and in-process) mode, and the projected time of
+the paper's 60-run grid of 300 s episodes.
+
+Runs a small grid of full-length episodes (default 4 runs: ring and MH x 2 seeds, the scripted baseline or the
+shipped H = 128 checkpoints) through `zenfleet grid` with 1 and with all cores' worth of parallel runs, and the
+same grid in-process. Prints one JSON object. Usage: python bench/grid.py [--seconds 300] [--policy baseline]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PAPER_RUNS = 60
+
+
+def grid(out: Path, mode: str, jobs: int, seconds: float, policy: str) -> float:
+    args = [sys.executable, "-m", "zenfleet", "grid", str(REPO / "configs" / "grids" / "smoke.toml"), "--out",
+            str(out), "--mode", mode, "--jobs", str(jobs), "--set", f"seconds={seconds!r}", "--set",
+            f"policy={json.dumps(policy)}", "--quiet", "--json"]
+    t0 = time.perf_counter()
+    done = subprocess.run(args, capture_output=True, text=True, cwd=REPO)
+    wall = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise SystemExit(f"zenfleet grid failed ({done.returncode}):\n{done.stderr[-3000:]}")
+    summary = json.loads(done.stdout)
+    assert summary["ran"] == summary["runs"] == 4, summary
+    return wall
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--seconds", type=float, default=300.0, help="episode length (the paper's: 300 s)")
+    parser.add_argument("--policy", default="baseline",
+                        help="baseline, or a checkpoint template such as policies/{topology}_h128.npz")
+    args = parser.parse_args()
+    cores = os.cpu_count() or 1
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        fleet_1 = grid(tmp / "f1", "fleet", 1, args.seconds, args.policy)
+        fleet_n = grid(tmp / "fn", "fleet", cores, args.seconds, args.policy)
+        twin_n = grid(tmp / "tn", "twin", cores, args.seconds, args.policy)
+    best = min(fleet_1, fleet_n)
+    runs_per_hour = 4 / best * 3600
+    result = {
+        "machine": f"{platform.machine()}, {cores} cpus",
+        "runs": 4, "episode_s": args.seconds, "policy": args.policy,
+        "fleet_wall_s_jobs1": round(fleet_1, 1),
+        f"fleet_wall_s_jobs{cores}": round(fleet_n, 1),
+        "parallel_speedup": round(fleet_1 / fleet_n, 3),
+        "runs_per_hour": round(runs_per_hour, 1),
+        "paper_grid_projected_min": round(PAPER_RUNS / runs_per_hour * 60, 1),
+        "twin_runs_per_hour": round(4 / twin_n * 3600, 1),
+        "twin_paper_grid_projected_min": round(PAPER_RUNS / (4 / twin_n * 3600) * 60, 1),
+        "targets": {"paper_grid_projected_min": 30.0},
+    }
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,104 @@
+"""Training speed: env and agent steps/s of PPO (rollouts of B = 16 twin fleets plus updates) at H = 128, and
+the cost of an update for H = 32 ... 4096. Prints one JSON object.
+Usage: python bench/train_throughput.py [--updates 3] [--hidden-max 4096]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import time
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from zenfleet.config import load_config  # noqa: E402
+from zenfleet.policy.network import init_policy, n_parameters  # noqa: E402
+from zenfleet.training.ppo import (  # noqa: E402
+    Batch,
+    condition_seed,
+    init_critic,
+    make_optimizer,
+    state_dim,
+    update,
+)
+from zenfleet.training.rollout import Collector  # noqa: E402
+
+
+def training_rate(hidden: int, updates: int) -> dict:
+    cfg = load_config(None, [f"policy.hidden={hidden}"])
+    tc = cfg.train
+    torch.set_num_threads(tc.threads)
+    seed = condition_seed(tc.master_seed, cfg.topology.name, hidden)
+    policy = init_policy(hidden, seed)
+    critic = init_critic(state_dim(cfg.world.n_robots, 81), tc.critic_hidden, seed + 1)
+    opt = make_optimizer(policy, critic, tc)
+    rng = np.random.default_rng(seed)
+    collector = Collector(cfg, policy, critic, np.random.default_rng([seed, 2]))
+    collect_s = update_s = 0.0
+    for _ in range(updates):
+        t0 = time.perf_counter()
+        batch, _ = collector.collect(tc.rollout_steps)
+        t1 = time.perf_counter()
+        update(policy, critic, opt, batch, tc, rng)
+        collect_s += t1 - t0
+        update_s += time.perf_counter() - t1
+    env_steps = updates * tc.rollout_steps * tc.n_envs
+    return {"env_steps": env_steps, "collect_s": round(collect_s, 2), "update_s": round(update_s, 2),
+            "env_steps_per_s": round(env_steps / (collect_s + update_s), 1),
+            "env_steps_per_s_collect_only": round(env_steps / collect_s, 1),
+            "agent_steps_per_s": round(env_steps * cfg.world.n_robots / (collect_s + update_s), 1)}
+
+
+def update_cost(hidden: int, minibatches: int) -> dict:
+    """Time of PPO minibatches (25 fleet steps x 10 robots, policy + 910-512-512-1 critic, Adam) at width H,
+    and of a whole update (10 epochs over a 16 x 50 rollout) extrapolated from them."""
+    cfg = load_config(None, ["train.epochs=1"]).train
+    torch.set_num_threads(cfg.threads)
+    n, per_mb = 10, cfg.minibatch // 10
+    m = per_mb * minibatches
+    rng = np.random.default_rng(0)
+    batch = Batch(rng.normal(size=(m, n, 81)).astype(np.float32), rng.integers(0, 5, (m, n)),
+                  np.full((m, n), -1.6, np.float32), np.ones((m, n), bool),
+                  rng.normal(size=(m, state_dim(n, 81))).astype(np.float32), rng.normal(size=m).astype(np.float32),
+                  rng.normal(size=m).astype(np.float32))
+    policy, critic = init_policy(hidden, 0), init_critic(state_dim(n, 81), cfg.critic_hidden, 1)
+    opt = make_optimizer(policy, critic, cfg)
+    update(policy, critic, opt, Batch(*(getattr(batch, f)[:per_mb] for f in Batch.__dataclass_fields__)), cfg, rng)
+    t0 = time.perf_counter()
+    stats = update(policy, critic, opt, batch, cfg, rng)
+    per = (time.perf_counter() - t0) / stats["minibatches"]
+    full = load_config(None).train
+    per_update = math.ceil(full.rollout_steps * full.n_envs / per_mb) * full.epochs
+    return {"params": n_parameters(hidden), "ms_per_minibatch": round(per * 1e3, 2),
+            "s_per_update": round(per * per_update, 2), "minibatches_measured": stats["minibatches"]}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--updates", type=int, default=3)
+    parser.add_argument("--hidden-max", type=int, default=4096)
+    args = parser.parse_args()
+    rate = training_rate(128, args.updates)
+    result = {"machine": f"{platform.machine()}, {os.cpu_count()} cpus", "torch": torch.__version__,
+              "n_envs": 16, "n_robots": 10, "env_steps_per_s_h128": rate["env_steps_per_s"],
+              "agent_steps_per_s_h128": rate["agent_steps_per_s"], "h128": rate,
+              "target_env_steps_per_s_h128": 800,
+              "hours_for_2e6_env_steps_h128": round(2e6 / rate["env_steps_per_s"] / 3600, 2)}
+    costs = {}
+    hidden = 32
+    while hidden <= args.hidden_max:
+        costs[str(hidden)] = update_cost(hidden, 8 if hidden <= 1024 else 2)
+        hidden *= 2
+    result["update_cost"] = costs
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,116 @@
+"""Train and evaluate the shipped policies: H in {32, 128, 512} x {fc, ring, sw, mh}, into policies/.
+
+Each condition is one `zenfleet train` run (runs/policies/<topology>_h<H>/, resumable: a finished condition
+is skipped, an interrupted one resumed); its checkpoint and curves are copied to policies/. Then every
+checkpoint plays 5 seeds in the distributed fleet (the paper grid, `zenfleet grid configs/grids/paper.toml`),
+and policies/evaluation.json holds the numbers as they come out.
+Usage: python scripts/train_policies.py [--steps 32000] [--eval-every 16000] [--only mh_h128] [--skip-fleet]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+TOPOLOGIES = ("fc", "ring", "sw", "mh")
+HIDDEN = (32, 128, 512)
+FLEET_SEEDS = (2000, 2001, 2002, 2003, 2004)
+
+
+def zenfleet(*args: str, log=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "zenfleet", *args], cwd=REPO, text=True,
+                          stdout=subprocess.PIPE, stderr=log or subprocess.PIPE)
+
+
+def train(name: str, topology: str, hidden: int, steps: int, eval_every: int, runs: Path, out: Path) -> dict:
+    run = runs / name
+    manifest = run / "manifest.json"
+    status = json.loads(manifest.read_text())["status"] if manifest.is_file() else None
+    if status == "completed":
+        print(f"{name}: trained already", file=sys.stderr)
+    else:
+        resume = (run / "train_state.pt").is_file()
+        every = ["--set", f"train.eval_every_steps={eval_every}", "--set", f"train.checkpoint_every_steps={eval_every}"]
+        args = (["train", "--resume", str(run), "--steps", str(steps)] if resume else
+                ["train", "--topology", topology, "--hidden", str(hidden), "--steps", str(steps), "--out", str(run),
+                 *every])
+        if status is not None and not (run / "train_state.pt").is_file():
+            shutil.rmtree(run)  # died before its first checkpoint: start over
+        run.parent.mkdir(parents=True, exist_ok=True)
+        started = time.time()
+        with open(runs / f"{name}.log", "a") as log:
+            done = zenfleet(*args, "--quiet", "--json", log=log)
+        if done.returncode != 0:
+            raise SystemExit(f"{name}: zenfleet train failed (see {runs / f'{name}.log'})")
+        print(f"{name}: trained in {time.time() - started:.0f} s", file=sys.stderr)
+    for src, dst in (("policy.npz", f"{name}.npz"), ("train.csv", f"{name}.train.csv"),
+                     ("eval.csv", f"{name}.eval.csv")):
+        shutil.copyfile(run / src, out / dst)
+    return json.loads((run / "manifest.json").read_text())["summary"]
+
+
+def fleet_eval(grid_dir: Path) -> dict[str, list[dict]]:
+    """Every checkpoint in the distributed fleet on seeds 2000-2004: the paper grid (configs/grids/paper.toml,
+    resumable), whose 60 runs are exactly these; its day effects are the emulated lab days."""
+    log = grid_dir.parent / "grid-paper.log"
+    grid_dir.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "a") as f:
+        done = zenfleet("grid", "configs/grids/paper.toml", "--out", str(grid_dir), "--json", log=f)
+    if done.returncode != 0:
+        raise SystemExit(f"the paper grid failed (see {log}):\n{done.stdout[-2000:]}")
+    with open(grid_dir / "results.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    out: dict[str, list[dict]] = {}
+    for r in rows:
+        out.setdefault(f"{r['topology']}_h{r['hidden']}", []).append(
+            {"seed": int(r["seed"]), "block": int(r["block"]), "transport": int(r["transport"]),
+             **{k: float(r[k]) for k in ("map_accuracy", "energy_j", "score", "wall_time_s")},
+             "ledger_ok": r["ledger_ok"] == "True"})
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--steps", type=int, default=32000, help="env steps per condition")
+    parser.add_argument("--eval-every", type=int, default=16000)
+    parser.add_argument("--only", nargs="*", help="conditions, e.g. mh_h128")
+    parser.add_argument("--skip-fleet", action="store_true", help="no distributed-fleet evaluation")
+    parser.add_argument("--runs", default="runs/policies")
+    args = parser.parse_args()
+    out, runs = REPO / "policies", REPO / args.runs
+    out.mkdir(exist_ok=True)
+    runs.mkdir(parents=True, exist_ok=True)
+    summary_path = out / "evaluation.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {"conditions": {}}
+    summary["budget"] = {"env_steps_per_condition": args.steps, "agent_steps_per_condition": args.steps * 10,
+                         "paper_env_steps": 2_000_000, "fleet_seeds": list(FLEET_SEEDS),
+                         "fleet_evaluation": "the paper grid: zenfleet grid configs/grids/paper.toml"}
+    names = [f"{t}_h{h}" for h in HIDDEN for t in TOPOLOGIES]
+    for name in args.only or names:
+        topology, hidden = name.split("_h")
+        trained = train(name, topology, int(hidden), args.steps, args.eval_every, runs, out)
+        entry = summary["conditions"].setdefault(name, {})
+        entry.update({"topology": topology, "hidden": int(hidden), "training": trained})
+        summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+    if not args.skip_fleet:
+        fleet = fleet_eval(runs / "grid-paper")
+        for name in args.only or names:
+            results = fleet[name]
+            entry = summary["conditions"][name]
+            entry["fleet"] = results
+            entry["fleet_mean"] = {k: sum(r[k] for r in results) / len(results)
+                                   for k in ("transport", "map_accuracy", "energy_j", "score")}
+            summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+    print(json.dumps({n: summary["conditions"][n].get("fleet_mean") for n in args.only or names}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,124 @@
+"""PPO's math on hand-checked examples: GAE, the clipped objective, the value loss, the schedule, the seeds."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from zenfleet.config import load_config
+from zenfleet.policy.network import init_policy
+from zenfleet.training.ppo import (
+    Batch,
+    condition_seed,
+    gae,
+    init_critic,
+    lr_factor,
+    make_optimizer,
+    policy_loss,
+    state_dim,
+    update,
+    value_loss,
+)
+
+
+def test_gae_matches_a_hand_computed_example():
+    # One env, three steps, gamma 0.9, lambda 0.8, no episode end.
+    r, v, last = np.array([[1.0], [0.0], [2.0]]), np.array([[0.5], [1.0], [0.2]]), np.array([0.4])
+    d0 = 1.0 + 0.9 * 1.0 - 0.5  # 1.4
+    d1 = 0.0 + 0.9 * 0.2 - 1.0  # -0.82
+    d2 = 2.0 + 0.9 * 0.4 - 0.2  # 2.16
+    a2 = d2
+    a1 = d1 + 0.9 * 0.8 * a2
+    a0 = d0 + 0.9 * 0.8 * a1
+    adv, ret = gae(r, v, np.zeros((3, 1)), last, 0.9, 0.8)
+    np.testing.assert_allclose(adv[:, 0], [a0, a1, a2])
+    np.testing.assert_allclose(ret, adv + v)
+
+
+def test_gae_does_not_flow_across_an_episode_end():
+    r, v = np.array([[1.0], [1.0]]), np.array([[0.0], [5.0]])
+    adv, _ = gae(r, v, np.array([[1.0], [0.0]]), np.array([100.0]), 0.99, 0.95)
+    assert adv[0, 0] == pytest.approx(1.0)  # ended at step 0: neither V(s1) nor later rewards count
+    assert adv[1, 0] == pytest.approx(1.0 + 0.99 * 100.0 - 5.0)
+
+
+def test_gae_with_lambda_one_gives_discounted_returns():
+    rng = np.random.default_rng(0)
+    r, v = rng.normal(size=(6, 2)), rng.normal(size=(6, 2))
+    _, ret = gae(r, v, np.zeros((6, 2)), np.zeros(2), 0.5, 1.0)
+    expected = [sum(0.5 ** k * r[t + k] for k in range(6 - t)) for t in range(6)]
+    np.testing.assert_allclose(ret, np.array(expected))
+
+
+def test_clipped_objective_on_tiny_tensors():
+    old = torch.log(torch.tensor([0.5, 0.5, 0.5]))
+    new = torch.log(torch.tensor([0.8, 0.3, 0.55]))  # ratios 1.6, 0.6, 1.1
+    adv = torch.tensor([1.0, -1.0, 2.0])
+    mask = torch.ones(3)
+    loss, info = policy_loss(new, old, adv, mask, clip=0.2)
+    # min(1.6*1, 1.2*1) = 1.2; min(0.6*-1, 0.8*-1) = -0.8; min(1.1*2, 1.1*2) = 2.2
+    assert float(loss) == pytest.approx(-(1.2 - 0.8 + 2.2) / 3)
+    assert info["clipfrac"] == pytest.approx(2 / 3)
+    masked, _ = policy_loss(new, old, adv, torch.tensor([1.0, 0.0, 1.0]), clip=0.2)  # a dropped robot
+    assert float(masked) == pytest.approx(-(1.2 + 2.2) / 2)
+
+
+def test_clipping_stops_the_gradient_beyond_the_trust_region():
+    new = torch.log(torch.tensor([0.8])).requires_grad_()
+    loss, _ = policy_loss(new, torch.log(torch.tensor([0.5])), torch.tensor([1.0]), torch.ones(1), clip=0.2)
+    loss.backward()
+    assert float(new.grad) == 0.0
+
+
+def test_value_loss_is_half_the_mean_squared_error():
+    assert float(value_loss(torch.tensor([1.0, 3.0]), torch.tensor([0.0, 1.0]))) == pytest.approx(0.5 * (1 + 4) / 2)
+
+
+def test_learning_rate_warms_up_linearly_then_follows_a_cosine_to_zero():
+    n = 100
+    f = [lr_factor(u, n, 0.1) for u in range(n)]
+    np.testing.assert_allclose(f[:10], np.arange(1, 11) / 10)
+    assert f[10] == pytest.approx(1.0)
+    assert f[55] == pytest.approx(0.5 * (1 + math.cos(math.pi * 45 / 90)))
+    assert f[-1] == pytest.approx(0.5 * (1 + math.cos(math.pi * 89 / 90)))
+    assert all(a >= b for a, b in zip(f[10:], f[11:], strict=False))
+    assert max(lr_factor(u, 4, 0.1) for u in range(4)) <= 1.0  # a warm-up shorter than one update
+    assert lr_factor(0, 10, 0.0) == pytest.approx(1.0)
+
+
+def test_condition_seeds_derive_from_the_master_seed_and_differ_by_condition():
+    seeds = {condition_seed(42, t, h) for t in ("fc", "ring", "sw", "mh") for h in (32, 128, 512)}
+    assert len(seeds) == 12
+    assert condition_seed(42, "mh", 128) == condition_seed(42, "mh", 128) != condition_seed(43, "mh", 128)
+
+
+def test_the_critic_takes_the_910_dim_state_for_ten_robots():
+    assert state_dim(10, 81) == 910
+    critic = init_critic(910, 512, seed=0)
+    assert critic(torch.zeros(3, 910)).shape == (3,)
+    assert [m.out_features for m in critic.modules() if isinstance(m, torch.nn.Linear)] == [512, 512, 1]
+
+
+def test_an_update_moves_the_policy_towards_advantaged_actions():
+    cfg = load_config(None, ["train.epochs=4", "train.minibatch=40"]).train
+    rng = np.random.default_rng(0)
+    m, n = 64, 4
+    obs = rng.normal(size=(m, n, 81)).astype(np.float32)
+    actions = rng.integers(0, 5, size=(m, n))
+    policy, critic = init_policy(32, 0), init_critic(state_dim(n, 81), 64, 1)
+    with torch.no_grad():
+        logp = torch.log_softmax(policy(torch.from_numpy(obs)), -1).gather(-1, torch.from_numpy(actions)[..., None])
+    adv = np.where((actions == 0).any(axis=1), 1.0, -1.0).astype(np.float32)  # steps where someone chose 0
+    mask = np.ones((m, n), bool)
+    mask[:, 3] = False  # a dropped robot's samples do not count
+    batch = Batch(obs, actions, logp[..., 0].numpy(), mask, rng.normal(size=(m, state_dim(n, 81))).astype(np.float32),
+                  adv, rng.normal(size=m).astype(np.float32))
+    opt = make_optimizer(policy, critic, cfg)
+    before = torch.softmax(policy(torch.from_numpy(obs)), -1)[..., 0].mean()
+    stats = update(policy, critic, opt, batch, cfg, rng)
+    after = torch.softmax(policy(torch.from_numpy(obs)), -1)[..., 0].mean()
+    assert after > before
+    assert stats["minibatches"] == 4 * math.ceil(m / (40 // n)) and stats["approx_kl"] >= 0

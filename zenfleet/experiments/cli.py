@@ -1,0 +1,58 @@
+"""`zenfleet grid FILE`: run an experiment grid (paper grid, robustness sweeps) into one results table."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from zenfleet.config import ConfigError
+from zenfleet.experiments.runner import GridRunner
+from zenfleet.experiments.spec import check_plans, expand, load_grid
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="zenfleet grid", description=__doc__)
+    parser.add_argument("file", help="grid file (TOML, table [grid]); see configs/grids/")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a grid key, e.g. --set replicates=2 or --set 'topologies=[\"mh\"]'")
+    parser.add_argument("--mode", choices=("fleet", "twin"), help="distributed fleet (default) or in-process twin")
+    parser.add_argument("--jobs", type=int, default=0, help="runs at once (default: grid.jobs, else the cores)")
+    parser.add_argument("--out", metavar="DIR", help="grid folder (default: RUNS_DIR/grid-<name>); resumes there")
+    parser.add_argument("--runs-dir", default="runs", help="where grid folders go (default: ./runs)")
+    parser.add_argument("--dry-run", action="store_true", help="list the planned runs and exit")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    args = parser.parse_args(argv)
+    overrides = list(args.overrides) + ([f'mode="{args.mode}"'] if args.mode else [])
+    try:
+        grid = load_grid(args.file, tuple(overrides))
+        base = Path(args.file).resolve().parent
+        plans = expand(grid, base)
+        check_plans(grid, plans, base)
+    except ConfigError as exc:
+        print(f"{parser.prog}: {exc}", file=sys.stderr)
+        return 2
+    if args.dry_run:
+        for plan in plans:
+            print(json.dumps({**plan.factors(), "overrides": list(plan.overrides)}))
+        return 0
+    out = Path(args.out) if args.out else Path(args.runs_dir) / f"grid-{grid.name}"
+    runner = GridRunner(grid, plans, out, jobs=args.jobs, progress=not args.quiet)
+    try:
+        summary = runner.run()
+    except KeyboardInterrupt:
+        print(f"{parser.prog}: interrupted; rerun the same command to resume ({out})", file=sys.stderr)
+        return 130
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"grid {grid.name}: {summary['completed']}/{summary['runs']} runs completed"
+              f"{', failed: ' + ' '.join(summary['failed']) if summary.get('failed') else ''}; "
+              f"table {summary['results']}")
+    return 0 if summary["status"] == "completed" else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,191 @@
+"""Runs a grid's planned runs as `zenfleet run|sim` processes, several at once, skipping completed ones."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from pathlib import Path
+
+import pandas as pd
+
+from zenfleet.analysis.robustness import normalise
+from zenfleet.config import config_to_dict, dumps_toml
+from zenfleet.experiments.spec import GridConfig, RunPlan
+from zenfleet.experiments.table import read_run, results_row, write_table
+from zenfleet.run_record import write_json_atomic
+
+RESULTS = "results.csv"
+
+
+class GridRunner:
+    """One grid folder: grid.toml (the resolved grid), runs/<run>/ (each run's folder), results.csv (a row
+    per run, rewritten after every run), normalisation.json and grid.json (progress and status)."""
+
+    def __init__(self, grid: GridConfig, plans: list[RunPlan], out: Path, jobs: int = 0, progress: bool = True):
+        self.grid, self.plans, self.out = grid, plans, Path(out)
+        self.jobs = jobs or grid.jobs or os.cpu_count() or 1
+        self.progress = progress
+        self.rows: dict[str, dict] = {}
+        self._procs: set[subprocess.Popen] = set()
+        self._lock = threading.Lock()
+        self._stopping = False
+
+    def argv(self, plan: RunPlan) -> list[str]:
+        command = "run" if self.grid.mode == "fleet" else "sim"
+        args = [command, "--out", str(self.out / "runs" / plan.name), "--seed", str(plan.seed),
+                "--topology", plan.topology, "--hidden", str(plan.hidden), "--policy", plan.policy,
+                "--seconds", repr(self.grid.seconds), "--json", "--no-figures"]
+        if self.grid.config:
+            args += ["--config", self.grid.config]
+        for override in plan.overrides:
+            args += ["--set", override]
+        return args + (["--quiet"] if command == "run" else [])
+
+    def run(self) -> dict:
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "runs").mkdir(exist_ok=True)
+        (self.out / "grid.toml").write_text(dumps_toml({"grid": config_to_dict(self.grid)}))
+        todo = []
+        for plan in self.plans:
+            folder = self.out / "runs" / plan.name
+            figures = read_run(folder)
+            if figures is not None and self._same_argv(folder, plan):
+                self.rows[plan.name] = results_row(plan, self.grid.name, self.grid.mode, figures)
+            else:
+                shutil.rmtree(folder, ignore_errors=True)
+                todo.append(plan)
+        skipped, started = len(self.plans) - len(todo), time.monotonic()
+        self._status("running", skipped=skipped)
+        self._say(f"grid {self.grid.name}: {len(self.plans)} runs ({skipped} done already), {self.grid.mode} mode, "
+                  f"{self.jobs} at once")
+        failed, done = [], 0
+        previous = signal.signal(signal.SIGTERM, self._on_sigterm) if _main_thread() else None
+        pool = ThreadPoolExecutor(self.jobs)
+        try:
+            futures = {pool.submit(self._run_one, plan): plan for plan in todo}
+            for future in as_completed(futures):
+                plan = futures[future]
+                ok, figures = future.result()
+                done += 1
+                if not ok:
+                    failed.append(plan.name)
+                self.rows[plan.name] = results_row(plan, self.grid.name, self.grid.mode, figures)
+                self._write()
+                elapsed = time.monotonic() - started
+                eta = elapsed / done * (len(todo) - done)
+                result = f"score {figures['score']:.1f}" if ok else figures["status"]
+                self._say(f"[{skipped + done}/{len(self.plans)}] {plan.name}: {result}; "
+                          f"{elapsed / done:.1f} s/run, ETA {_hms(eta)}")
+        except KeyboardInterrupt:
+            # Stop the running processes first: leaving the pool waits for its threads, and they for them.
+            self._stop_all()
+            pool.shutdown(wait=True, cancel_futures=True)
+            self._write()
+            self._status("interrupted", skipped=skipped, failed=failed)
+            raise
+        finally:
+            pool.shutdown(wait=True)
+            if previous is not None:
+                signal.signal(signal.SIGTERM, previous)
+        self._write()
+        status = "completed" if not failed else "failed"
+        summary = self._status(status, skipped=skipped, failed=failed, wall_s=round(time.monotonic() - started, 1),
+                               ran=len(todo))
+        return summary
+
+    # --- one run --------------------------------------------------------------------------------------
+
+    def _run_one(self, plan: RunPlan) -> tuple[bool, dict]:
+        folder = self.out / "runs" / plan.name
+        if self._stopping:
+            return False, {"status": "interrupted"}
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+        proc = subprocess.Popen([sys.executable, "-m", "zenfleet", *self.argv(plan)], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+        with self._lock:
+            self._procs.add(proc)
+        try:
+            _, stderr = proc.communicate()
+        finally:
+            with self._lock:
+                self._procs.discard(proc)
+        figures = read_run(folder)
+        if proc.returncode == 0 and figures is not None:
+            return True, figures
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "grid_stderr.txt").write_text(stderr or "")
+        lines = (stderr or "").strip().splitlines()
+        return False, {"status": "interrupted" if self._stopping else "failed", "returncode": proc.returncode,
+                       "error": lines[-1] if lines else ""}
+
+    def _same_argv(self, folder: Path, plan: RunPlan) -> bool:
+        manifest = json.loads((folder / "manifest.json").read_text())
+        return manifest.get("argv") == self.argv(plan)
+
+    def _on_sigterm(self, signum, frame) -> None:
+        raise KeyboardInterrupt
+
+    def _stop_all(self) -> None:
+        """Ctrl-C or SIGTERM: every run's process group gets SIGTERM (runs close as interrupted), then KILL."""
+        self._stopping = True
+        with self._lock:
+            procs = list(self._procs)
+        for proc in procs:
+            _signal_group(proc, signal.SIGTERM)
+        deadline = time.monotonic() + 20
+        for proc in procs:
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                _signal_group(proc, signal.SIGKILL)
+                proc.wait()
+
+    # --- outputs --------------------------------------------------------------------------------------
+
+    def _write(self) -> None:
+        rows = [self.rows[p.name] for p in self.plans if p.name in self.rows]
+        df = pd.DataFrame(rows)
+        completed = df[df["status"] == "completed"] if len(df) else df
+        constants = {}
+        if len(completed):
+            values, constants = normalise(completed)
+            for index, value in values.items():
+                rows[index]["score_norm"] = float(value)
+        write_table(self.out / RESULTS, rows)
+        write_json_atomic(self.out / "normalisation.json", {"experiment": self.grid.name, "column": "score",
+                                                            "method": "min-max to 0-100 over completed runs",
+                                                            **constants})
+
+    def _status(self, status: str, **fields) -> dict:
+        summary = {"grid": self.grid.name, "status": status, "runs": len(self.plans),
+                   "completed": sum(1 for r in self.rows.values() if r.get("status") == "completed"), **fields,
+                   "results": str(self.out / RESULTS)}
+        write_json_atomic(self.out / "grid.json", summary)
+        return summary
+
+    def _say(self, line: str) -> None:
+        if self.progress:
+            print(line, file=sys.stderr, flush=True)
+
+
+def _signal_group(proc: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(proc.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def _main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+def _hms(seconds: float) -> str:
+    s = int(round(seconds))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"

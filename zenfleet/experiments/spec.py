@@ -1,0 +1,201 @@
+"""Experiment grids: the schema of a grid file and its expansion into one planned run per cell and replicate."""
+
+from __future__ import annotations
+
+import itertools
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from zenfleet.config import ConfigError, config_from_dict, load_config
+from zenfleet.config.errors import require
+
+TOPOLOGIES = ("fc", "ring", "sw", "sw4", "mh")
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """One swept configuration key (a robustness sweep): every value is crossed with the other factors."""
+
+    key: str  # dotted config key, e.g. faults.packet_loss
+    values: tuple[float, ...]
+    name: str = ""  # column in the results table (default: the key's last part)
+
+    @property
+    def column(self) -> str:
+        return self.name or self.key.rsplit(".", 1)[-1]
+
+    def validate(self) -> None:
+        require(bool(self.key), "key", "needs a dotted config key")
+        require(len(self.values) >= 1, "values", "needs at least one value")
+
+
+@dataclass(frozen=True)
+class DayEffectConfig:
+    """A block-level ("day") perturbation: each block multiplies `key` by 1 + U(-relative, relative), drawn
+    once per block from the grid's seed, the way temperature, batteries and floors vary between lab days."""
+
+    key: str
+    relative: float
+
+    def validate(self) -> None:
+        require(bool(self.key), "key", "needs a dotted config key")
+        require(0.0 <= self.relative < 1.0, "relative", f"must be in [0, 1) (got {self.relative})")
+
+
+@dataclass(frozen=True)
+class GridConfig:
+    """`zenfleet grid FILE`: topology x hidden size x sweep values x replicates, in blocks."""
+
+    name: str = "grid"
+    mode: str = "fleet"  # fleet (zenfleet run, distributed) or twin (zenfleet sim, in-process)
+    topologies: tuple[str, ...] = ("fc", "ring", "sw", "mh")
+    hidden: tuple[int, ...] = (128,)
+    replicates: int = 5  # runs per cell
+    base_seed: int = 2000  # replicate r plays seed base_seed + r in every cell (paired layouts)
+    blocks: int = 1  # days: runs are dealt to blocks in a seeded random order
+    block_seed: int = 42
+    seconds: float = 300.0
+    policy: str = "policies/{topology}_h{hidden}.npz"  # template, or baseline | wander | random | network
+    config: str = ""  # base preset for every run ("" = embedded defaults)
+    set: tuple[str, ...] = ()  # overrides for every run
+    sweeps: tuple[SweepConfig, ...] = ()  # crossed with each other and the cells
+    day_effects: tuple[DayEffectConfig, ...] = ()
+    jobs: int = 0  # runs at once (0: the machine's cores)
+
+    def validate(self) -> None:
+        require(self.mode in ("fleet", "twin"), "mode", f"must be 'fleet' or 'twin' (got {self.mode!r})")
+        require(len(self.topologies) >= 1, "topologies", "needs at least one topology")
+        for t in self.topologies:
+            require(t in TOPOLOGIES, "topologies", f"unknown topology {t!r} (known: {', '.join(TOPOLOGIES)})")
+        require(len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden), "hidden", "needs sizes >= 1")
+        require(self.replicates >= 1, "replicates", f"must be >= 1 (got {self.replicates})")
+        require(self.blocks >= 1, "blocks", f"must be >= 1 (got {self.blocks})")
+        require(self.seconds > 0, "seconds", f"must be > 0 (got {self.seconds})")
+        require(self.jobs >= 0, "jobs", f"must be >= 0 (got {self.jobs})")
+        require(self.base_seed >= 0, "base_seed", "must be >= 0")
+        columns = [s.column for s in self.sweeps]
+        require(len(set(columns)) == len(columns), "sweeps", f"two sweeps share a column name: {columns}")
+
+
+@dataclass(frozen=True)
+class GridFile:
+    grid: GridConfig = field(default_factory=GridConfig)
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """One run of a grid: its factors, and the arguments that make it."""
+
+    name: str  # folder name under the grid's runs/
+    topology: str
+    hidden: int
+    replicate: int
+    seed: int
+    block: int
+    sweep: dict  # column -> value
+    policy: str
+    overrides: tuple[str, ...]
+
+    def factors(self) -> dict:
+        return {"run": self.name, "topology": self.topology, "hidden": self.hidden, "replicate": self.replicate,
+                "seed": self.seed, "block": self.block, **self.sweep, "policy": self.policy}
+
+
+def load_grid(path: str | Path, overrides: tuple[str, ...] = ()) -> GridConfig:
+    """The grid in a TOML file (table [grid]), with `grid.key=value` overrides; errors name the key."""
+    from zenfleet.config.loader import apply_override
+
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError("<file>", f"grid file not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("<file>", f"{path} is not valid TOML: {exc}") from None
+    for override in overrides:
+        data = apply_override(data, override if override.startswith("grid.") else f"grid.{override}")
+    grid = config_from_dict(data, GridFile).grid
+    return grid
+
+
+def resolve_path(relative_to: Path, text: str) -> str:
+    """Relative paths in a grid file are read from the repository or working directory, then the file's folder."""
+    if not text or Path(text).is_absolute() or Path(text).exists():
+        return text
+    beside = relative_to / text
+    return str(beside) if beside.exists() else text
+
+
+def expand(grid: GridConfig, base_dir: Path = Path(".")) -> list[RunPlan]:
+    """Every run of the grid, in a fixed order; blocks dealt over a seeded permutation. Fails on the first bad
+    run config (before anything starts), naming the key and the run."""
+    cells = list(itertools.product(grid.topologies, grid.hidden, *[s.values for s in grid.sweeps],
+                                   range(grid.replicates)))
+    order = np.random.default_rng(grid.block_seed).permutation(len(cells))
+    block_of = np.empty(len(cells), dtype=int)
+    block_of[order] = np.arange(len(cells)) % grid.blocks
+    day = _day_overrides(grid)
+    plans = []
+    for index, (topology, hidden, *rest) in enumerate(cells):
+        *values, replicate = rest
+        sweep = {s.column: v for s, v in zip(grid.sweeps, values, strict=True)}
+        policy = grid.policy.format(topology=topology, hidden=hidden)
+        if policy not in ("baseline", "wander", "random", "network"):
+            policy = resolve_path(base_dir, policy)
+        block = int(block_of[index])
+        overrides = (*grid.set, *(f"{s.key}={_number(v)}" for s, v in zip(grid.sweeps, values, strict=True)),
+                     *day[block])
+        name = "_".join([topology, f"h{hidden}", *(f"{c}{v:g}" for c, v in sweep.items()), f"r{replicate}"])
+        plans.append(RunPlan(name, topology, hidden, replicate, grid.base_seed + replicate, block, sweep, policy,
+                             overrides))
+    return plans
+
+
+def check_plans(grid: GridConfig, plans: list[RunPlan], base_dir: Path = Path(".")) -> None:
+    """Resolve every run's configuration now, so a bad grid fails before the first process starts."""
+    base = resolve_path(base_dir, grid.config) or None
+    for plan in plans:
+        try:
+            cfg = load_config(base, [*plan.overrides, f'topology.name="{plan.topology}"',
+                                     f"policy.hidden={plan.hidden}"])
+        except ConfigError as exc:
+            raise ConfigError(exc.key, f"{exc.message} (run {plan.name})") from None
+        if plan.policy not in ("baseline", "wander", "random", "network") and not Path(plan.policy).is_file():
+            raise ConfigError("grid.policy", f"checkpoint not found: {plan.policy} (run {plan.name})")
+        del cfg
+
+
+def _day_overrides(grid: GridConfig) -> list[tuple[str, ...]]:
+    """Per block, the day effects as overrides of the base configuration's values."""
+    if not grid.day_effects:
+        return [() for _ in range(grid.blocks)]
+    base = load_config(grid.config or None, grid.set)
+    rng = np.random.default_rng([grid.block_seed, 1])
+    factors = rng.uniform(-1.0, 1.0, size=(grid.blocks, len(grid.day_effects)))
+    out = []
+    for b in range(grid.blocks):
+        row = []
+        for k, effect in enumerate(grid.day_effects):
+            value = _lookup(base, effect.key)
+            row.append(f"{effect.key}={float(value * (1.0 + effect.relative * factors[b, k]))!r}")
+        out.append(tuple(row))
+    return out
+
+
+def _number(value: float) -> str:
+    """A sweep value as TOML: integral values as integers, so integer keys (faults.delay_ticks) take them too."""
+    return str(int(value)) if float(value).is_integer() else repr(float(value))
+
+
+def _lookup(cfg, key: str) -> float:
+    obj = cfg
+    for part in key.split("."):
+        if not hasattr(obj, part):
+            raise ConfigError(f"grid.day_effects ({key})", f"no such config key {part!r}")
+        obj = getattr(obj, part)
+    if isinstance(obj, bool) or not isinstance(obj, int | float):
+        raise ConfigError(f"grid.day_effects ({key})", f"must name a number (is {obj!r})")
+    return float(obj)

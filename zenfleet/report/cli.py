@@ -1,0 +1,130 @@
+"""`zenfleet report RESULTS...`: markdown and HTML with the paper's analyses of grid results, beside its numbers."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+from zenfleet.report.html import to_html
+from zenfleet.report.sections import (
+    collapse_figure,
+    kind_of,
+    main_sections,
+    robustness_section,
+    scale_section,
+    table,
+)
+
+DISCUSSION = "\n".join([
+    "Why our numbers differ from the paper's, as far as we can tell:",
+    "",
+    "- **The score is dominated by energy.** With 0.01 J per received message a fully connected fleet spends "
+    "1350 J in 300 s, a ring 300 J, against at most 40 for transport and 100 for the map, so the composite score "
+    "can rank topologies by their number of links more than by what the robots do; the sub-metrics are reported "
+    "beside it.",
+    "- **Policies.** Ours are trained with a small budget on this machine (`policies/evaluation.json` states it), "
+    "not the paper's 2e6 environment steps per condition, so differences between hidden sizes mostly reflect "
+    "training noise.",
+    "- **Emulated days.** Blocks are emulated days with small random changes of floor friction, motor force and "
+    "LiDAR noise; the paper's days were real.",
+    "- **The world is an emulator**, not the paper's arena: physics, sensors and layout are ours (README).",
+    "- Statistics are computed as the paper describes them; n/a means the data did not allow the test (too few "
+    "levels or runs).",
+])
+
+
+def load(paths: list[str]) -> pd.DataFrame:
+    frames = []
+    for p in paths:
+        path = Path(p)
+        path = path / "results.csv" if path.is_dir() else path
+        if not path.is_file():
+            raise FileNotFoundError(f"no results table at {path}")
+        frames.append(pd.read_csv(path))
+    return pd.concat(frames, ignore_index=True)
+
+
+def build(df: pd.DataFrame, out: Path, n_boot: int = 200, title: str = "zenfleet report") -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    figures = out / "figures"
+    figures.mkdir(exist_ok=True)
+    sections, kinds = [], {}
+    for name, part in df.groupby("experiment", sort=False):
+        kind = kinds[name] = kind_of(part)
+        if kind == "main":
+            sections += main_sections(name, part, figures, n_boot)
+        elif kind == "scale":
+            sections.append(scale_section(name, part, figures, n_boot))
+        elif kind in ("loss", "dropout"):
+            sections.append(robustness_section(name, part, kind, figures))
+    collapse = collapse_figure(sections, figures)
+    if collapse:
+        sections.append(collapse)
+    md = [f"# {title}", "", "Experiments: " + ", ".join(f"{k} ({v}, {int((df['experiment'] == k).sum())} runs)"
+                                                          for k, v in kinds.items()) + ".", ""]
+    for s in sections:
+        md += [f"## {s.title}", "", *s.body]
+    comparison = [row for s in sections for row in s.comparison]
+    md += ["## The paper's numbers and ours", ""]
+    md += table(["quantity", "paper", "ours"], [list(r) for r in comparison]) if comparison else ["(none)", ""]
+    md += ["## Discussion", "", DISCUSSION, ""]
+    text = "\n".join(md)
+    (out / "report.md").write_text(text)
+    (out / "report.html").write_text(to_html(text, title))
+    numbers = {"experiments": kinds, "sections": {s.title: s.numbers for s in sections},
+               "comparison": [dict(zip(("quantity", "paper", "ours"), r, strict=True)) for r in comparison]}
+    (out / "analysis.json").write_text(json.dumps(_strict(numbers), indent=2, default=_plain) + "\n")
+    return {"report": str(out / "report.md"), "html": str(out / "report.html"), "experiments": kinds,
+            "figures": sorted(p.name for p in figures.glob("*.png"))}
+
+
+def _strict(obj):
+    """NaN and infinities as null: strict JSON readers reject them."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): _strict(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_strict(v) for v in obj]
+    return obj
+
+
+def _plain(obj):
+    try:
+        return obj.item()
+    except AttributeError:
+        return str(obj)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="zenfleet report", description=__doc__)
+    parser.add_argument("results", nargs="+", help="grid folders or results.csv tables (several: one report)")
+    parser.add_argument("--out", metavar="DIR", help="report folder (default: the first grid folder's report/)")
+    parser.add_argument("--bootstrap", type=int, default=200, help="bootstrap draws for the intervals")
+    parser.add_argument("--title", default="zenfleet: the paper's analyses on our runs")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    try:
+        df = load(args.results)
+    except (FileNotFoundError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+        print(f"{parser.prog}: {exc}", file=sys.stderr)
+        return 2
+    missing = {"experiment", "topology", "hidden", "status", "score"} - set(df.columns)
+    if missing:
+        print(f"{parser.prog}: not a grid results table (missing columns: {', '.join(sorted(missing))})",
+              file=sys.stderr)
+        return 2
+    first = Path(args.results[0])
+    out = Path(args.out) if args.out else (first if first.is_dir() else first.parent) / "report"
+    summary = build(df, out, args.bootstrap, args.title)
+    print(json.dumps(summary, indent=2) if args.json else f"report: {summary['report']} and {summary['html']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Training the policies: PPO with a centralised critic (CTDE) on batched twin fleets."""

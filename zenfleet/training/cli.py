@@ -1,0 +1,120 @@
+"""`zenfleet train`: PPO with a centralised critic on batched twin fleets; checkpoints robots load as they are."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from zenfleet.config import Config, config_to_dict, dumps_toml, load_config
+from zenfleet.config.cli import add_config_args, config_from_args, report_config_error
+from zenfleet.config.errors import ConfigError
+from zenfleet.run_record import CONFIG, RunRecord, interrupt_on_sigterm
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="zenfleet train", description=__doc__)
+    add_config_args(parser)
+    parser.add_argument("--topology", help="fc | ring | sw | sw4 | mh | custom (= --set topology.name=...)")
+    parser.add_argument("--hidden", type=int, help="policy width H (= --set policy.hidden=...)")
+    parser.add_argument("--steps", type=int, help="env steps to train (= --set train.steps=...; default 2e6)")
+    parser.add_argument("--envs", type=int, help="fleets stepped together (= --set train.n_envs=...)")
+    parser.add_argument("--out", metavar="DIR", help="the training run folder (default: RUNS_DIR/<run id>)")
+    parser.add_argument("--runs-dir", default="runs", help="where run folders go (default: ./runs)")
+    parser.add_argument("--run-id", help="name of the run folder")
+    parser.add_argument("--resume", metavar="DIR", help="continue the training run in DIR (its config; "
+                                                           "--steps may extend it)")
+    parser.add_argument("--viz", nargs="+", metavar="MODE", help="Rerun scalars: save | spawn | connect URL | serve")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    return parser
+
+
+def resolve(args: argparse.Namespace) -> Config:
+    shorthand = []
+    if args.topology:
+        shorthand.append(f'topology.name="{args.topology}"')
+    if args.hidden is not None:
+        shorthand.append(f"policy.hidden={args.hidden}")
+    if args.steps is not None:
+        shorthand.append(f"train.steps={args.steps}")
+    if args.envs is not None:
+        shorthand.append(f"train.n_envs={args.envs}")
+    if args.viz:
+        mode, *rest = args.viz
+        shorthand.append(f'viz.mode="{mode}"')
+        if rest:
+            shorthand.append(f"viz.url={json.dumps(rest[0])}")
+    if args.resume:
+        if args.config or args.overrides or args.topology or args.hidden is not None:
+            raise ConfigError("train", "--resume takes the run's own config; only --steps and --viz may change")
+        if not (Path(args.resume) / CONFIG).is_file():
+            raise ConfigError("train", f"--resume: no training run at {args.resume}")
+        args.config = str(Path(args.resume) / CONFIG)
+    args.overrides = [*args.overrides, *shorthand]
+    cfg = config_from_args(args)
+    if cfg.policy.path and not Path(cfg.policy.path).is_file():
+        raise ConfigError("policy.path", f"checkpoint not found: {cfg.policy.path}")
+    from zenfleet.topologies import build_topology
+
+    build_topology(cfg.topology, cfg.world.n_robots)
+    return cfg
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        cfg = resolve(args)
+    except ConfigError as exc:
+        return report_config_error(parser.prog, exc)
+    from zenfleet.training.trainer import Trainer
+
+    interrupt_on_sigterm()
+    try:
+        if args.resume:
+            record = RunRecord.reopen(args.resume, ["train", *argv])
+            if cfg != load_config(Path(args.resume) / CONFIG):  # --steps or --viz changed: keep the new config
+                (record.path / CONFIG).write_text(dumps_toml(config_to_dict(cfg)))
+                record.update_manifest(config=config_to_dict(cfg))
+        else:
+            record = RunRecord("train", cfg, ["train", *argv], root=args.runs_dir, run_id=args.run_id,
+                               path=args.out, extra={"kind": "training"})
+    except FileExistsError as exc:
+        print(f"{parser.prog}: {exc}", file=sys.stderr)
+        return 2
+    recorder = _recorder(cfg, record)
+    with record:
+        try:
+            trainer = Trainer(cfg, record, recorder, progress=not args.quiet)
+            result = trainer.train()
+        finally:
+            if recorder is not None:
+                recorder.close()
+        record.manifest["summary"] = result
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        e = result["final_eval"]
+        print(f"trained {result['env_steps']:,} env steps ({result['updates']} updates, {result['episodes']} "
+              f"episodes) in {result['wall_s']:.0f} s; eval over {len(cfg.train.eval_seeds)} seeds: score "
+              f"{e['score']:.1f}, transport {e['transport']:.2f}, map {e['map_accuracy']:.1f} %, energy "
+              f"{e['energy_j']:.1f} J\n  checkpoint: {result['policy']}")
+    return 0
+
+
+def _recorder(cfg: Config, record: RunRecord):
+    if cfg.viz.mode == "none":
+        return None
+    from zenfleet.viz.recorder import TrainingRecorder
+    from zenfleet.viz.session import VizPlan
+
+    plan = VizPlan(cfg, record.path, single_process=True)
+    plan.start()
+    return TrainingRecorder(record.run_id, **plan.target("train"))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

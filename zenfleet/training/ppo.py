@@ -1,0 +1,172 @@
+"""PPO with a centralised critic (CTDE), in the CleanRL spirit: the math of one update, readable top to bottom.
+
+The actor is the paper's shared policy (zenfleet.policy.network.PolicyNet): each robot acts on its own 81-dim
+observation. The critic sees the global state (FleetBatch.states(): N x 81 observations, zeros for dropped
+robots, and the flattened N x N adjacency; 910 inputs for N = 10) and values the team's return. The team
+reward is shared, so one advantage per fleet step is credited to every live robot of that step; dropped
+robots (variable agents) are masked out of the policy loss.
+
+Reward (SPEC leaves it open; built from the score's terms, the same for every condition): per control step,
+    r_t = w_trans * (boxes delivered now - before) + w_map * (mean map accuracy % now - before)
+          - w_energy * (message energy J spent in the step),
+so an episode's undiscounted return is its final score minus the score at reset. Energy is what the
+topology costs; it does not depend on the actions (every robot sends every tick), so the critic learns it
+from the adjacency and it cancels out of the advantages."""
+
+from __future__ import annotations
+
+import math
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from zenfleet.config.schema import TrainConfig
+
+
+def condition_seed(master_seed: int, topology: str, hidden: int) -> int:
+    """The seed of one training condition, derived from the master seed (42) and the condition."""
+    ss = np.random.SeedSequence([master_seed, zlib.crc32(topology.encode()), hidden])
+    return int(ss.generate_state(1, dtype=np.uint32)[0] & 0x7FFFFFFF)
+
+
+class Critic(nn.Module):
+    """state -> hidden -> hidden -> 1 (ReLU)."""
+
+    def __init__(self, state_dim: int, hidden: int = 512):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(state_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                                 nn.Linear(hidden, 1))
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return self.net(state).squeeze(-1)
+
+
+def init_critic(state_dim: int, hidden: int, seed: int) -> Critic:
+    gen = torch.Generator().manual_seed(seed)
+    critic = Critic(state_dim, hidden)
+    with torch.no_grad():
+        for module in critic.modules():
+            if isinstance(module, nn.Linear):
+                bound = 1.0 / module.in_features ** 0.5
+                module.weight.uniform_(-bound, bound, generator=gen)
+                module.bias.uniform_(-bound, bound, generator=gen)
+    return critic
+
+
+def state_dim(n_robots: int, obs_dim: int) -> int:
+    return n_robots * obs_dim + n_robots * n_robots
+
+
+def lr_factor(update: int, n_updates: int, warmup_frac: float) -> float:
+    """Linear warm-up over the first warmup_frac of the updates, then cosine to 0 (update counts from 0)."""
+    warmup = warmup_frac * n_updates
+    if update < warmup:
+        return min(1.0, (update + 1) / warmup)
+    span = max(n_updates - warmup, 1e-9)
+    progress = min(max((update - warmup) / span, 0.0), 1.0)
+    return 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def gae(rewards: np.ndarray, values: np.ndarray, dones: np.ndarray, last_values: np.ndarray, gamma: float,
+        lam: float) -> tuple[np.ndarray, np.ndarray]:
+    """Generalised advantage estimation over (T, B) arrays. dones[t] says the episode ended with step t
+    (terminal: the reward of a truncated step already includes gamma * V(final state)), so nothing flows
+    back across it; last_values (B,) values the states after the last step. Returns (advantages, returns)."""
+    steps = len(rewards)
+    adv = np.zeros_like(rewards, dtype=np.float64)
+    running = np.zeros(rewards.shape[1:], dtype=np.float64)
+    for t in reversed(range(steps)):
+        next_value = last_values if t == steps - 1 else values[t + 1]
+        live = 1.0 - dones[t]
+        delta = rewards[t] + gamma * next_value * live - values[t]
+        running = delta + gamma * lam * live * running
+        adv[t] = running
+    return adv, adv + values
+
+
+def policy_loss(new_logp: torch.Tensor, old_logp: torch.Tensor, adv: torch.Tensor, mask: torch.Tensor,
+                clip: float) -> tuple[torch.Tensor, dict]:
+    """The clipped surrogate, averaged over live agents (mask 1), with approximate KL and clip fraction."""
+    log_ratio = new_logp - old_logp
+    ratio = log_ratio.exp()
+    unclipped = ratio * adv
+    clipped = ratio.clamp(1.0 - clip, 1.0 + clip) * adv
+    n = mask.sum().clamp(min=1.0)
+    loss = -(torch.min(unclipped, clipped) * mask).sum() / n
+    with torch.no_grad():
+        approx_kl = (((ratio - 1.0) - log_ratio) * mask).sum() / n
+        clipfrac = (((ratio - 1.0).abs() > clip).float() * mask).sum() / n
+    return loss, {"approx_kl": float(approx_kl), "clipfrac": float(clipfrac)}
+
+
+def value_loss(values: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
+    return 0.5 * ((values - returns) ** 2).mean()
+
+
+@dataclass
+class Batch:
+    """One rollout, flattened over (T x B) fleet steps: M = T * B samples of N agents each."""
+
+    obs: np.ndarray  # (M, N, 81)
+    actions: np.ndarray  # (M, N)
+    logp: np.ndarray  # (M, N)
+    mask: np.ndarray  # (M, N) 1 for live agents
+    states: np.ndarray  # (M, S)
+    advantages: np.ndarray  # (M,)
+    returns: np.ndarray  # (M,)
+
+
+def make_optimizer(policy: nn.Module, critic: nn.Module, cfg: TrainConfig) -> torch.optim.Adam:
+    """Adam over two groups: the policy at policy_lr (scheduled), the critic at value_lr (constant)."""
+    return torch.optim.Adam([{"params": policy.parameters(), "lr": cfg.policy_lr, "name": "policy"},
+                             {"params": critic.parameters(), "lr": cfg.value_lr, "name": "critic"}],
+                            betas=(cfg.adam_beta1, cfg.adam_beta2), eps=cfg.adam_eps, fused=True)
+
+
+def update(policy: nn.Module, critic: nn.Module, opt: torch.optim.Optimizer, batch: Batch, cfg: TrainConfig,
+           rng: np.random.Generator) -> dict:
+    """cfg.epochs passes over the batch in minibatches of cfg.minibatch agent samples (whole fleet steps:
+    minibatch // N of them); loss = clipped surrogate - entropy_coef * entropy + value_coef * value loss,
+    gradients clipped to max_grad_norm. Returns the update's statistics."""
+    m, n = batch.mask.shape
+    per_mb = max(1, cfg.minibatch // n)
+    adv = batch.advantages
+    adv = (adv - adv.mean()) / (adv.std() + 1e-8)  # per-batch normalisation, as CleanRL
+    t = {name: torch.as_tensor(getattr(batch, name)) for name in ("obs", "actions", "logp", "mask", "states",
+                                                                   "returns")}
+    t["mask"] = t["mask"].float()
+    t_adv = torch.as_tensor(adv, dtype=torch.float32)
+    stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clipfrac": 0.0}
+    count = 0
+    for _ in range(cfg.epochs):
+        order = rng.permutation(m)
+        for start in range(0, m, per_mb):
+            idx = torch.as_tensor(order[start:start + per_mb])
+            logits = policy(t["obs"][idx])
+            logp_all = torch.log_softmax(logits, dim=-1)
+            new_logp = logp_all.gather(-1, t["actions"][idx].unsqueeze(-1)).squeeze(-1)
+            mask = t["mask"][idx]
+            pg, info = policy_loss(new_logp, t["logp"][idx], t_adv[idx].unsqueeze(-1), mask, cfg.clip)
+            entropy = (-(logp_all.exp() * logp_all).sum(-1) * mask).sum() / mask.sum().clamp(min=1.0)
+            v = value_loss(critic(t["states"][idx]), t["returns"][idx])
+            loss = pg - cfg.entropy_coef * entropy + cfg.value_coef * v
+            opt.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_([*policy.parameters(), *critic.parameters()], cfg.max_grad_norm)
+            opt.step()
+            stats["policy_loss"] += pg.item()
+            stats["value_loss"] += v.item()
+            stats["entropy"] += entropy.item()
+            stats["approx_kl"] += info["approx_kl"]
+            stats["clipfrac"] += info["clipfrac"]
+            count += 1
+    out = {k: v / max(count, 1) for k, v in stats.items()}
+    with torch.no_grad():
+        values = critic(t["states"]).numpy()
+    var = float(np.var(batch.returns))
+    out["explained_variance"] = 1.0 - float(np.var(batch.returns - values)) / var if var > 0 else float("nan")
+    out["minibatches"] = count
+    return out

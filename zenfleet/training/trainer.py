@@ -1,0 +1,239 @@
+"""The training loop around ppo.update: rollouts, schedule, evaluation, logs, checkpoints and resume."""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from zenfleet.config import config_to_dict
+from zenfleet.config.schema import Config
+from zenfleet.policy.checkpoint import PolicyMeta, save_checkpoint, torch_weights
+from zenfleet.policy.network import PolicyNet, init_policy
+from zenfleet.policy.runtime import NumpyPolicy
+from zenfleet.robot_agent.observation import OBS_DIM
+from zenfleet.run_record import RunRecord
+from zenfleet.training.evaluate import SUMMARY, evaluate, summarise
+from zenfleet.training.ppo import condition_seed, init_critic, lr_factor, make_optimizer, state_dim, update
+from zenfleet.training.rollout import Collector
+
+POLICY = "policy.npz"  # the latest checkpoint: `zenfleet sim/run --policy RUN/policy.npz`
+STATE = "train_state.pt"  # everything resume needs
+TRAIN_CSV = "train.csv"
+EVAL_CSV = "eval.csv"
+TRAIN_COLUMNS = ("update", "env_steps", "agent_steps", "episodes", "wall_s", "env_steps_per_s", "collect_s",
+                 "update_s", "policy_lr", "policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac",
+                 "explained_variance", "reward_mean", "reward_transport", "reward_map", "reward_energy",
+                 "live_agents", "episode_return", "episode_score")
+EVAL_COLUMNS = ("env_steps", "seed", "transport", "map_accuracy", "energy_j", "score", "messages_delivered")
+
+
+class Trainer:
+    """One condition (topology, hidden width) trained with ppo.update on batched twin fleets.
+
+    Seeds: the condition seed derives from train.master_seed and the condition; the policy, the critic, the
+    training episodes and the minibatch order each take their own stream of it. Evaluation plays the fixed
+    train.eval_seeds (disjoint from training's random episode seeds) at env step 0, every
+    train.eval_every_steps and at the end."""
+
+    def __init__(self, cfg: Config, record: RunRecord, recorder=None, progress: bool = True):
+        self.cfg, self.tc, self.record, self.recorder, self.show = cfg, cfg.train, record, recorder, progress
+        self.seed = condition_seed(self.tc.master_seed, cfg.topology.name, cfg.policy.hidden)
+        torch.manual_seed(self.seed)
+        torch.set_num_threads(self.tc.threads)
+        self.policy = self._initial_policy()
+        n = cfg.world.n_robots
+        self.critic = init_critic(state_dim(n, OBS_DIM), self.tc.critic_hidden, self.seed + 1)
+        self.opt = make_optimizer(self.policy, self.critic, self.tc)
+        self.steps_per_update = self.tc.rollout_steps * self.tc.n_envs
+        self.n_updates = math.ceil(self.tc.steps / self.steps_per_update)
+        self.update_idx = self.env_steps = self.episodes = 0
+        self.wall_s = 0.0
+        self.rng = np.random.default_rng([self.seed, 1])  # minibatch order
+        self.env_rng = np.random.default_rng([self.seed, 2])  # training episodes and action sampling
+        self.curve: list[dict] = []  # evaluation summaries
+        self.path = Path(record.path)
+        if (self.path / STATE).is_file():
+            self._load_state()
+        self.collector = Collector(cfg, self.policy, self.critic, self.env_rng)
+
+    def _initial_policy(self) -> PolicyNet:
+        """Fresh weights of the condition seed, or (fine-tuning) the checkpoint in policy.path."""
+        if not self.cfg.policy.path:
+            return init_policy(self.cfg.policy.hidden, self.seed)
+        from zenfleet.policy.checkpoint import load_checkpoint
+
+        weights, meta = load_checkpoint(self.cfg.policy.path)
+        net = PolicyNet(meta.hidden)
+        net.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in weights.items()})
+        return net
+
+    # --- the loop --------------------------------------------------------------------------------------
+
+    def train(self) -> dict:
+        if self.update_idx == 0 and not self.curve:
+            self._evaluate()
+        while self.update_idx < self.n_updates:
+            factor = lr_factor(self.update_idx, self.n_updates, self.tc.warmup_frac)
+            self.opt.param_groups[0]["lr"] = self.tc.policy_lr * factor
+            t0 = time.perf_counter()
+            self.policy.eval()
+            batch, info = self.collector.collect(self.tc.rollout_steps)
+            t1 = time.perf_counter()
+            self.policy.train()
+            stats = update(self.policy, self.critic, self.opt, batch, self.tc, self.rng)
+            t2 = time.perf_counter()
+            before = self.env_steps
+            self.update_idx += 1
+            self.env_steps += self.steps_per_update
+            self.episodes += len(self.collector.episodes)
+            self.wall_s += t2 - t0
+            self._log_update(info, stats, t1 - t0, t2 - t1)
+            every = self.tc.eval_every_steps
+            if every and self.env_steps // every > before // every and self.update_idx < self.n_updates:
+                self._evaluate()
+            ck = self.tc.checkpoint_every_steps
+            if ck and self.env_steps // ck > before // ck:
+                self.save()
+        if not self.curve or self.curve[-1]["env_steps"] != self.env_steps:
+            self._evaluate()
+        self.save()
+        if self.show:
+            print(file=sys.stderr)
+        return {"env_steps": self.env_steps, "updates": self.update_idx, "episodes": self.episodes,
+                "wall_s": round(self.wall_s, 2), "condition_seed": self.seed, "final_eval": self.curve[-1],
+                "policy": str(self.path / POLICY)}
+
+    def _log_update(self, info: dict, stats: dict, collect_s: float, update_s: float) -> None:
+        episodes = self.collector.episodes
+        row = {"update": self.update_idx, "env_steps": self.env_steps,
+               "agent_steps": self.env_steps * self.cfg.world.n_robots, "episodes": self.episodes,
+               "wall_s": round(self.wall_s, 3),
+               "env_steps_per_s": round(self.steps_per_update / (collect_s + update_s), 2),
+               "collect_s": round(collect_s, 4), "update_s": round(update_s, 4),
+               "policy_lr": self.opt.param_groups[0]["lr"], **stats, **info,
+               "episode_return": np.mean([e["return"] for e in episodes]) if episodes else "",
+               "episode_score": np.mean([e["score"] for e in episodes]) if episodes else ""}
+        self._append(TRAIN_CSV, TRAIN_COLUMNS, [row])
+        for e in episodes:
+            self.record.event("training_episode", self.update_idx, env_steps=self.env_steps, **e)
+        if self.recorder is not None:
+            self.recorder.log(self.env_steps, {k: float(v) for k, v in row.items()
+                                               if k not in ("update", "env_steps") and v != ""}, "train")
+        if self.show:
+            self._progress(row)
+
+    def _progress(self, row: dict) -> None:
+        done = self.update_idx / self.n_updates
+        rate = self.env_steps / max(self.wall_s, 1e-9)
+        eta = (self.n_updates - self.update_idx) * self.steps_per_update / max(rate, 1e-9)
+        bar = "#" * int(done * 30)
+        last = self.curve[-1]["score"] if self.curve else float("nan")
+        line = (f"[{bar:<30}] {done * 100:5.1f}% {self.env_steps:,}/{self.n_updates * self.steps_per_update:,} "
+                f"env steps {rate:6.1f}/s ETA {_hms(eta)} | reward/step {row['reward_mean']:+.3f} "
+                f"entropy {row['entropy']:.2f} kl {row['approx_kl']:.4f} | eval score {last:.1f}")
+        end = "\r" if sys.stderr.isatty() else "\n"
+        if sys.stderr.isatty() or self.update_idx % 10 == 0 or self.update_idx == self.n_updates:
+            print(line, end=end, file=sys.stderr, flush=True)
+
+    def _evaluate(self) -> dict:
+        steps = self.tc.eval_episode_steps or self.cfg.world.episode_steps
+        results = evaluate(self.cfg, self.numpy_policy(), self.tc.eval_seeds, steps, self.tc.threads)
+        rows = [{"env_steps": self.env_steps, "seed": seed, **{k: r[k] for k in SUMMARY},
+                 "messages_delivered": r["messages"]["delivered"]} for seed, r in zip(self.tc.eval_seeds, results,
+                                                                                      strict=True)]
+        self._append(EVAL_CSV, EVAL_COLUMNS, rows)
+        summary = {"env_steps": self.env_steps, **summarise(results)}
+        self.curve.append(summary)
+        self.record.event("evaluation", self.update_idx, **summary)
+        self.record.write_metrics({"env_steps": self.env_steps, "updates": self.update_idx,
+                                   "episodes": self.episodes, "eval": summary, "curve": self.curve})
+        if self.recorder is not None:
+            self.recorder.log(self.env_steps, {k: v for k, v in summary.items() if k != "env_steps"}, "eval")
+        return summary
+
+    # --- checkpoints -----------------------------------------------------------------------------------
+
+    def numpy_policy(self) -> NumpyPolicy:
+        return NumpyPolicy(torch_weights(self.policy), PolicyMeta(hidden=self.cfg.policy.hidden))
+
+    def meta(self) -> PolicyMeta:
+        return PolicyMeta(hidden=self.cfg.policy.hidden, topology=self.cfg.topology.name, training_seed=self.seed,
+                          extra={"env_steps": self.env_steps, "updates": self.update_idx, "episodes": self.episodes,
+                                 "run_id": self.record.run_id, "wall_s": round(self.wall_s, 1),
+                                 "config": config_to_dict(self.cfg), "curve": self.curve})
+
+    def save(self) -> None:
+        """policy.npz (a checkpoint robots load: weights, metadata, resolved config, evaluation curve), a copy
+        under checkpoints/, and the resume state; each written to a temporary file and renamed."""
+        meta = self.meta()
+        _atomic(self.path / POLICY, lambda p: save_checkpoint(p, torch_weights(self.policy), meta))
+        (self.path / "checkpoints").mkdir(exist_ok=True)
+        _atomic(self.path / "checkpoints" / f"policy_{self.env_steps:09d}.npz",
+                lambda p: save_checkpoint(p, torch_weights(self.policy), meta))
+        state = {"policy": self.policy.state_dict(), "critic": self.critic.state_dict(),
+                 "optimizer": self.opt.state_dict(), "update_idx": self.update_idx, "env_steps": self.env_steps,
+                 "episodes": self.episodes, "wall_s": self.wall_s, "curve": self.curve,
+                 "rng": self.rng.bit_generator.state, "env_rng": self.env_rng.bit_generator.state}
+        _atomic(self.path / STATE, lambda p: torch.save(state, p))
+        self.record.event("checkpoint", self.update_idx, env_steps=self.env_steps)
+
+    def _load_state(self) -> None:
+        """Continue where the last save left off: weights, optimiser, counters, curves and random streams.
+        The fleets start fresh episodes (a rollout in flight is not saved)."""
+        state = torch.load(self.path / STATE, weights_only=False)
+        self.policy.load_state_dict(state["policy"])
+        self.critic.load_state_dict(state["critic"])
+        self.opt.load_state_dict(state["optimizer"])
+        self.update_idx, self.env_steps, self.episodes = state["update_idx"], state["env_steps"], state["episodes"]
+        self.wall_s, self.curve = state["wall_s"], state["curve"]
+        self.rng.bit_generator.state = state["rng"]
+        self.env_rng.bit_generator.state = state["env_rng"]
+        for name in (TRAIN_CSV, EVAL_CSV):  # rows logged after the saved state are logged again
+            _truncate_after(self.path / name, self.env_steps)
+
+    def _append(self, name: str, columns: tuple[str, ...], rows: list[dict]) -> None:
+        path = self.path / name
+        new = not path.is_file()
+        with open(path, "a", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+            if new:
+                writer.writeheader()
+            for row in rows:
+                writer.writerow({k: _fmt(v) for k, v in row.items()})
+
+
+def _fmt(value):
+    if isinstance(value, float | np.floating):
+        return f"{float(value):.6g}"
+    return value
+
+
+def _hms(seconds: float) -> str:
+    seconds = int(seconds)
+    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m{seconds % 60:02d}s"
+
+
+def _atomic(path: Path, write) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def _truncate_after(path: Path, env_steps: int) -> None:
+    if not path.is_file():
+        return
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    if not rows:
+        return
+    col = rows[0].index("env_steps")
+    keep = [rows[0]] + [r for r in rows[1:] if int(r[col]) <= env_steps]
+    with open(path, "w", newline="") as fh:
+        csv.writer(fh).writerows(keep)
