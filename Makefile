@@ -31,6 +31,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/viz_cost.py
 	$(BIN)/python bench/train_throughput.py
 	$(BIN)/python bench/grid.py
+	$(BIN)/python bench/scale.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check zenfleet tests bench

@@ -2,7 +2,8 @@
 
 Prints one JSON object: the fleet's episode wall time and ticks/s, launch-to-first-tick, resident memory
 per robot process, the twin's wall time for the same config and the ratio, and a real-time run at 1x with
-its missed deadlines. Usage: python bench/fleet_episode.py [--seconds 300] [--realtime-seconds 30]
+its missed deadlines, and the same episode over mutual TLS (--transport tls) against TCP.
+Usage: python bench/fleet_episode.py [--seconds 300] [--realtime-seconds 30]
 """
 
 from __future__ import annotations
@@ -51,6 +52,8 @@ def main() -> int:
         tmp = Path(tmp)
         fleet, fleet_total = zenfleet("run", *common, "--quiet", "--out", str(tmp / "fleet"))
         twin, twin_total = zenfleet("sim", *common, "--out", str(tmp / "twin"))
+        tls, _ = zenfleet("run", *common, "--quiet", "--transport", "tls", "--out", str(tmp / "tls"))
+        same_tls = (tmp / "tls" / "trajectory.csv").read_bytes() == (tmp / "fleet" / "trajectory.csv").read_bytes()
         realtime, _ = zenfleet("run", "--seconds", str(args.realtime_seconds), "--topology", args.topology,
                                "--mode", "realtime", "--rtf", "1", "--json", "--quiet", "--out", str(tmp / "rt"))
         res = resources(tmp / "fleet")
@@ -67,6 +70,10 @@ def main() -> int:
         "inprocess_episode_s": round(twin["wall_time_s"], 3),
         "ratio": round(fleet["wall_time_s"] / twin["wall_time_s"], 3),
         "same_trajectory_as_twin": same,
+        "fleet_tls_episode_s": round(tls["wall_time_s"], 3),
+        "tls_over_tcp_ratio": round(tls["wall_time_s"] / fleet["wall_time_s"], 3),
+        "tls_startup_s": tls["startup_s"],
+        "same_trajectory_tls_as_tcp": same_tls,
         "robot_rss_mb_max": max(r["rss_mb"] for r in robots),
         "robot_peak_rss_mb_max": max(r["peak_rss_mb"] for r in robots),
         "robot_cpu_s_mean": round(sum(r["cpu_user_s"] + r["cpu_system_s"] for r in robots) / len(robots), 3),

@@ -17,7 +17,7 @@ POLICY_KINDS = ("baseline", "wander", "random", "network")
 
 def add_episode_args(parser: argparse.ArgumentParser) -> None:
     """The options `zenfleet sim` and `zenfleet run` share."""
-    parser.add_argument("--topology", help="fc | ring | sw | sw4 | mh | custom (= --set topology.name=...)")
+    parser.add_argument("--topology", help="fc | ring | sw | sw4 | mh | rgg | custom (= --set topology.name=...)")
     parser.add_argument("--hidden", type=int, help="policy width for --policy network (= --set policy.hidden=...)")
     parser.add_argument("--policy", help="baseline | wander | random | network | PATH to a checkpoint")
     parser.add_argument("--seconds", type=float, help="episode length in simulated seconds (default 300)")

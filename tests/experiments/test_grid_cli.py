@@ -99,3 +99,15 @@ def test_stopping_a_grid_stops_its_runs_and_the_next_call_resumes(tmp_path):
         assert json.loads(manifest.read_text())["status"] == "interrupted"
     leftover = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True).stdout.split()
     assert leftover == [], "grid runs outlived the grid"
+
+
+def test_only_picks_runs_without_changing_their_blocks():
+    full = [json.loads(line) for line in zenfleet("grid", str(REPO / "configs" / "grids" / "paper.toml"), "--set",
+                                                  'policy="baseline"', "--dry-run").stdout.splitlines()]
+    some = [json.loads(line) for line in zenfleet("grid", str(REPO / "configs" / "grids" / "paper.toml"), "--set",
+                                                  'policy="baseline"', "--only", "*_h128_*", "--dry-run")
+            .stdout.splitlines()]
+    assert len(full) == 60 and len(some) == 20
+    assert some == [r for r in full if r["hidden"] == 128]
+    none = zenfleet("grid", str(SMOKE), "--only", "nothing*", "--dry-run")
+    assert none.returncode == 2 and "no run matches" in none.stderr

@@ -28,8 +28,8 @@ import numpy as np
 import pytest
 
 from zenfleet.comm.acl import compile_acl, subjects
-from zenfleet.comm.credentials import read_credentials, write_router_config, write_run_credentials
-from zenfleet.comm.zenoh_session import Bus, Message, client_config, router_config
+from zenfleet.comm.credentials import pems, read_credentials, write_router_config, write_run_credentials
+from zenfleet.comm.zenoh_session import Bus, Message, client_config, client_config_for, router_config
 from zenfleet.proc import free_port
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -62,8 +62,7 @@ class RouterHandle:
 
     def bus(self, subject: str) -> Bus:
         """A session authenticated as `subject` (closed with the router)."""
-        c = self.credentials[subject]
-        return self.track(bus_for(c["connect"], c["user"], c["password"]))
+        return self.track(Bus(client_config_for(self.credentials[subject])))
 
     def track(self, bus: Bus) -> Bus:
         self.buses.append(bus)
@@ -130,9 +129,9 @@ def _wait_ready(proc: subprocess.Popen, log_path: Path, timeout_s: float) -> str
 
 @contextlib.contextmanager
 def acl_router(run: str, adjacency, tmp_dir: Path, n_robots: int | None = None,
-               access_control: dict | None = None) -> Iterator[RouterHandle]:
+               access_control: dict | None = None, auth: str = "usrpwd") -> Iterator[RouterHandle]:
     """A real router process enforcing compile_acl(run, adjacency) (or `access_control`, a hand-edited ACL),
-    with credentials for every subject."""
+    with credentials for every subject: passwords (`usrpwd`) or certificates over mutual TLS (`tls`)."""
     a = np.asarray(adjacency, dtype=bool)
     n = len(a) if n_robots is None else n_robots
     run_dir = Path(tmp_dir) / f"run-{run}"
@@ -141,10 +140,13 @@ def acl_router(run: str, adjacency, tmp_dir: Path, n_robots: int | None = None,
                         "PYTHONUNBUFFERED": "1", "OPENBLAS_NUM_THREADS": "1"}
     last_error: Exception | None = None
     for _attempt in range(3):  # free_port can race with another process binding it first
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
-        files = write_run_credentials(run_dir, run, n, endpoint)
-        acl = compile_acl(run, a) if access_control is None else access_control
-        cfg = router_config(endpoint, acl, str((run_dir / "zenoh" / "passwords.txt").resolve()))
+        endpoint = f"{'tls' if auth == 'tls' else 'tcp'}/127.0.0.1:{free_port()}"
+        files = write_run_credentials(run_dir, run, n, endpoint, auth)
+        acl = compile_acl(run, a, auth) if access_control is None else access_control
+        if auth == "tls":
+            cfg = router_config(endpoint, acl, tls=pems(run_dir / "zenoh" / "tls", "router"))
+        else:
+            cfg = router_config(endpoint, acl, str((run_dir / "zenoh" / "passwords.txt").resolve()))
         config_path = write_router_config(run_dir, cfg)
         log_path = run_dir / "router.log"
         with open(log_path, "ab") as log:

@@ -41,8 +41,9 @@ def _rule(rule_id: str, flow: str, messages: list[str], key_exprs: list[str]) ->
             "key_exprs": sorted(key_exprs)}
 
 
-def compile_acl(run: str, adjacency: np.ndarray) -> dict:
-    """The `access_control` section for `run` enforcing `adjacency` (A[i, j]: i receives j's messages)."""
+def compile_acl(run: str, adjacency: np.ndarray, auth: str = "usrpwd") -> dict:
+    """The `access_control` section for `run` enforcing `adjacency` (A[i, j]: i receives j's messages).
+    Subjects are matched on their user name (`usrpwd`) or their certificate's common name (`tls`)."""
     a = np.asarray(adjacency, dtype=bool)
     n = len(a)
     rules: list[dict] = []
@@ -87,6 +88,9 @@ def compile_acl(run: str, adjacency: np.ndarray) -> dict:
         _rule("operator_watch", "ingress", LIVE_SUB, [keys.alive(run, "*")]),
         _rule("operator_watched", "egress", TOKEN + REPLY, [keys.alive(run, "*")]),
     ])
-    subject_list = [{"id": s, "usernames": [s]} for s in subjects(n)]
+    if auth not in ("usrpwd", "tls"):
+        raise ValueError(f"unknown auth {auth!r}")
+    field = "usernames" if auth == "usrpwd" else "cert_common_names"
+    subject_list = [{"id": s, field: [s]} for s in subjects(n)]
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subject_list,
             "policies": policies}

@@ -5,6 +5,7 @@ processes do their work on their main thread and wait in short slices (SIGTERM c
 
 from __future__ import annotations
 
+import base64
 import json
 import queue
 import threading
@@ -19,8 +20,15 @@ RETRY = {"period_init_ms": 100, "period_max_ms": 200, "period_increase_factor": 
 NO_SHM = {"enabled": False}
 
 
-def router_config(listen: str, access_control: dict | None = None, dictionary_file: str | None = None) -> dict:
-    """A router listening on `listen` (e.g. tcp/127.0.0.1:7447), scouting off, optional ACL and usrpwd auth."""
+def _b64(pem: str) -> str:
+    return base64.b64encode(pem.encode()).decode()
+
+
+def router_config(listen: str, access_control: dict | None = None, dictionary_file: str | None = None,
+                  tls: dict | None = None) -> dict:
+    """A router listening on `listen` (e.g. tcp/127.0.0.1:7447 or tls/...), scouting off, optional ACL, usrpwd
+    auth (dictionary_file) or mutual TLS (`tls`: ca_pem, cert_pem, key_pem; clients must present a
+    certificate of the same authority)."""
     cfg: dict = {
         "mode": "router",
         "listen": {"endpoints": [listen]},
@@ -29,13 +37,20 @@ def router_config(listen: str, access_control: dict | None = None, dictionary_fi
     }
     if dictionary_file:
         cfg["transport"]["auth"] = {"usrpwd": {"dictionary_file": dictionary_file}}
+    if tls is not None:
+        cfg["transport"]["link"] = {"tls": {"root_ca_certificate_base64": _b64(tls["ca_pem"]),
+                                            "listen_certificate_base64": _b64(tls["cert_pem"]),
+                                            "listen_private_key_base64": _b64(tls["key_pem"]),
+                                            "enable_mtls": True}}
     if access_control is not None:
         cfg["access_control"] = access_control
     return cfg
 
 
-def client_config(connect: str, user: str | None = None, password: str | None = None, lease_ms: int = 1000) -> dict:
-    """A client of one router only: multicast and gossip scouting off, so it cannot reach peers directly."""
+def client_config(connect: str, user: str | None = None, password: str | None = None, lease_ms: int = 1000,
+                  tls: dict | None = None) -> dict:
+    """A client of one router only: multicast and gossip scouting off, so it cannot reach peers directly.
+    Authenticated by user and password, or by its certificate (`tls`: ca_pem, cert_pem, key_pem) over mTLS."""
     cfg: dict = {
         "mode": "client",
         "connect": {"endpoints": [connect], "retry": RETRY},
@@ -44,7 +59,21 @@ def client_config(connect: str, user: str | None = None, password: str | None = 
     }
     if user is not None:
         cfg["transport"]["auth"] = {"usrpwd": {"user": user, "password": password}}
+    if tls is not None:
+        cfg["transport"]["link"]["tls"] = {"root_ca_certificate_base64": _b64(tls["ca_pem"]),
+                                           "connect_certificate_base64": _b64(tls["cert_pem"]),
+                                           "connect_private_key_base64": _b64(tls["key_pem"]),
+                                           "enable_mtls": True}
     return cfg
+
+
+def client_config_for(creds: dict, connect: str | None = None, lease_ms: int = 1000) -> dict:
+    """The client config a credentials file (zenfleet.comm.credentials) describes; `connect` overrides its
+    endpoint (another host's address)."""
+    endpoint = connect or creds["connect"]
+    if creds.get("auth", "usrpwd") == "tls":
+        return client_config(endpoint, lease_ms=lease_ms, tls=creds)
+    return client_config(endpoint, creds["user"], creds["password"], lease_ms=lease_ms)
 
 
 def to_zenoh(cfg: dict) -> zenoh.Config:

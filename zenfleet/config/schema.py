@@ -32,24 +32,32 @@ from zenfleet.config.world import (  # noqa: F401
     start_zone_capacity,
 )
 
-TOPOLOGY_NAMES = ("fc", "ring", "sw", "sw4", "mh", "custom")
+TOPOLOGY_NAMES = ("fc", "ring", "sw", "sw4", "mh", "rgg", "custom")
 
 
 @dataclass(frozen=True)
 class TopologyConfig:
     """Who hears whom. `sw` is Watts-Strogatz k=2 (pinned edge list at N=10), `sw4` its k=4 reading; `mh` has
-    `modules` complete modules in a chain of bridges; `custom` reads `path`. After dropout the topology is
-    rebuilt over the survivors (`preserve`) or the dead are just removed (`none`)."""
+    `modules` complete modules in a chain of `bridges` links each; `rgg` is a random geometric graph (range-
+    limited links among seeded virtual positions in the arena, fixed for the run: the router's ACL is static);
+    `custom` reads `path`. After dropout the topology is rebuilt over the survivors (`preserve`) or the dead
+    are just removed (`none`)."""
 
-    name: Literal["fc", "ring", "sw", "sw4", "mh", "custom"] = "mh"
+    name: Literal["fc", "ring", "sw", "sw4", "mh", "rgg", "custom"] = "mh"
     path: str = ""
     modules: int = 2
+    bridges: int = 1  # links between consecutive MH modules
+    rgg_degree: float = 4.0  # rgg: expected neighbours (sets the radius)
+    rgg_seed: int = 1
     sw_p: float = 0.1
     sw_seed: int = 1
     dropout_mode: Literal["preserve", "none"] = "preserve"
 
     def validate(self) -> None:
         require(self.modules >= 1, "modules", f"must be >= 1 (got {self.modules})")
+        require(self.bridges >= 1, "bridges", f"must be >= 1 (got {self.bridges})")
+        require_positive(self.rgg_degree, "rgg_degree")
+        require(self.rgg_seed >= 0, "rgg_seed", f"must be >= 0 (got {self.rgg_seed})")
         require_probability(self.sw_p, "sw_p")
         require(self.sw_seed >= 0, "sw_seed", f"must be >= 0 (got {self.sw_seed})")
         require(self.name != "custom" or bool(self.path), "path", "topology 'custom' needs an adjacency file path")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import json
 import sys
 from pathlib import Path
@@ -21,6 +22,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=0, help="runs at once (default: grid.jobs, else the cores)")
     parser.add_argument("--out", metavar="DIR", help="grid folder (default: RUNS_DIR/grid-<name>); resumes there")
     parser.add_argument("--runs-dir", default="runs", help="where grid folders go (default: ./runs)")
+    parser.add_argument("--only", nargs="+", metavar="GLOB",
+                        help="run only the runs whose names match (e.g. '*_h128_*'); blocks stay the full grid's")
     parser.add_argument("--dry-run", action="store_true", help="list the planned runs and exit")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -30,6 +33,10 @@ def main(argv: list[str] | None = None) -> int:
         grid = load_grid(args.file, tuple(overrides))
         base = Path(args.file).resolve().parent
         plans = expand(grid, base)
+        if args.only:
+            plans = [p for p in plans if any(fnmatch.fnmatchcase(p.name, g) for g in args.only)]
+            if not plans:
+                raise ConfigError("--only", f"no run matches {' '.join(args.only)}")
         check_plans(grid, plans, base)
     except ConfigError as exc:
         print(f"{parser.prog}: {exc}", file=sys.stderr)

@@ -12,7 +12,7 @@ import numpy as np
 from zenfleet.config import ConfigError, config_from_dict, load_config
 from zenfleet.config.errors import require
 
-TOPOLOGIES = ("fc", "ring", "sw", "sw4", "mh")
+TOPOLOGIES = ("fc", "ring", "sw", "sw4", "mh", "rgg")
 
 
 @dataclass(frozen=True)

@@ -79,10 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"zenfleet fault: {exc}", file=sys.stderr)
         return 2
-    from zenfleet.comm.zenoh_session import Bus, client_config
+    from zenfleet.comm.zenoh_session import Bus, client_config_for
 
     try:
-        bus = Bus(client_config(args.connect or creds["connect"], creds["user"], creds["password"]))
+        bus = Bus(client_config_for(creds, args.connect))
     except Exception as exc:  # zenoh.ZError: the router is gone, or refuses us
         print(f"zenfleet fault: cannot reach the run's router: {exc}", file=sys.stderr)
         return 1

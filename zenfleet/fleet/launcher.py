@@ -19,8 +19,8 @@ import numpy as np
 
 from zenfleet.comm import keys
 from zenfleet.comm.acl import compile_acl, robot_subject
-from zenfleet.comm.credentials import read_credentials, write_router_config, write_run_credentials
-from zenfleet.comm.zenoh_session import Bus, client_config, router_config
+from zenfleet.comm.credentials import pems, read_credentials, write_router_config, write_run_credentials
+from zenfleet.comm.zenoh_session import Bus, client_config_for, router_config
 from zenfleet.config import Config
 from zenfleet.config.cli import add_config_args, report_config_error
 from zenfleet.config.errors import ConfigError
@@ -47,7 +47,40 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--external", metavar="IDS", default="",
                         help="robot ids started elsewhere (e.g. 5-9 or 3,7): the launcher writes their credentials "
                              "and waits for them to join instead of starting them")
+    parser.add_argument("--transport", choices=("tcp", "tls"),
+                        help="tcp with per-run passwords (default), or tls: mutual TLS with a certificate per "
+                             "process, the ACL matched on certificate common names (implied by --listen tls/...)")
+    parser.add_argument("--tls-host", action="append", default=[], metavar="HOST",
+                        help="tls: a name or address other hosts reach the router by (repeatable; the router's "
+                             "certificate must name it)")
+    parser.add_argument("--certs", metavar="DIR", help="tls: reuse the authority and certificates of DIR "
+                                                        "(zenfleet certs) instead of a new authority for the run")
     return parser
+
+
+def transport_of(args: argparse.Namespace) -> tuple[str, str]:
+    """(transport, endpoint) from --transport and --listen; ConfigError when they disagree."""
+    scheme = args.listen.split("/", 1)[0] if args.listen else None
+    transport = args.transport or (scheme if scheme == "tls" else "tcp")
+    if scheme is not None and scheme != transport:
+        raise ConfigError("--listen", f"endpoint {args.listen!r} does not use --transport {transport}")
+    if transport == "tcp" and (args.certs or args.tls_host):
+        raise ConfigError("--transport", "--certs and --tls-host need --transport tls")
+    return transport, args.listen or f"{transport}/127.0.0.1:{free_port()}"
+
+
+def local_endpoint(endpoint: str) -> str:
+    """How processes on the router's host reach it: a wildcard listening address becomes 127.0.0.1 (a TLS
+    client checks the address it dials against the router's certificate)."""
+    scheme, address = endpoint.split("/", 1)
+    host, _, port = address.rpartition(":")
+    return f"{scheme}/127.0.0.1:{port}" if host.strip("[]") in ("0.0.0.0", "::") else endpoint
+
+
+def router_hosts(endpoint: str, extra: list[str]) -> tuple[str, ...]:
+    """Names the router's certificate must carry: its listening address (unless a wildcard) and --tls-host."""
+    host = endpoint.split("/", 1)[1].rsplit(":", 1)[0].strip("[]")
+    return tuple(dict.fromkeys([*([host] if host not in ("0.0.0.0", "::") else []), *extra]))
 
 
 def parse_ids(text: str, n: int) -> list[int]:
@@ -74,8 +107,17 @@ def main(argv: list[str] | None = None) -> int:
         cfg = resolve_config(args, extra)
         topology = build_topology(cfg.topology, cfg.world.n_robots)
         external = parse_ids(args.external, cfg.world.n_robots)
+        transport, endpoint = transport_of(args)
+        if args.certs:
+            from zenfleet.comm.acl import subjects
+            from zenfleet.comm.certs import ROUTER, check_certificates
+
+            check_certificates(Path(args.certs), [*subjects(cfg.world.n_robots), ROUTER])
     except ConfigError as exc:
         return report_config_error(parser.prog, exc)
+    except ValueError as exc:  # unusable --certs
+        print(f"{parser.prog}: {exc}", file=sys.stderr)
+        return 2
     run_id = args.run_id or (Path(args.out).name if args.out else new_run_id("run", cfg.seed))
     run_dir = Path(args.out) if args.out else Path(args.runs_dir) / run_id
     fresh_policy = cfg.policy.kind == "network" and not cfg.policy.path
@@ -84,18 +126,19 @@ def main(argv: list[str] | None = None) -> int:
 
         policy_path = (run_dir / "policy" / "init.npz").resolve()
         cfg = load_config(args.config, [*args.overrides, *extra, f"policy.path={json.dumps(str(policy_path))}"])
-    endpoint = args.listen or f"tcp/127.0.0.1:{free_port()}"
     interrupt_on_sigterm()
     try:
         record = RunRecord("run", cfg, ["run", *(argv if argv is not None else sys.argv[1:])], path=run_dir,
-                           run_id=run_id, extra={"router_endpoint": endpoint, "mode": cfg.fleet.mode,
-                                                 "cpu_flags": cpu_flags()})
+                           run_id=run_id, extra={"router_endpoint": endpoint, "transport": transport,
+                                                 "mode": cfg.fleet.mode, "cpu_flags": cpu_flags()})
     except FileExistsError as exc:
         print(f"{parser.prog}: {exc}", file=sys.stderr)
         return 2
     if fresh_policy:
         _write_fresh_policy(cfg, Path(cfg.policy.path))
-    return Launch(cfg, record, topology, endpoint, quiet=args.quiet, external=external).run(json_out=args.json)
+    tls = {"hosts": router_hosts(endpoint, args.tls_host), "certs": args.certs} if transport == "tls" else None
+    return Launch(cfg, record, topology, endpoint, quiet=args.quiet, external=external, tls=tls).run(
+        json_out=args.json)
 
 
 def _write_fresh_policy(cfg: Config, path: Path) -> None:
@@ -110,8 +153,9 @@ def _write_fresh_policy(cfg: Config, path: Path) -> None:
 
 class Launch:
     def __init__(self, cfg: Config, record: RunRecord, topology, endpoint: str, quiet: bool = False,
-                 external: list[int] = ()):
+                 external: list[int] = (), tls: dict | None = None):
         self.cfg = cfg
+        self.tls = tls  # {hosts, certs}: mutual TLS instead of passwords
         self.external = list(external)
         self.record = record
         self.topology = topology
@@ -128,13 +172,21 @@ class Launch:
 
     def _zenoh_files(self) -> dict[str, Path]:
         run, n = self.record.run_id, self.cfg.world.n_robots
-        creds = write_run_credentials(self.run_dir, run, n, self.endpoint)
+        auth = "tls" if self.tls is not None else "usrpwd"
+        creds = write_run_credentials(self.run_dir, run, n, local_endpoint(self.endpoint), auth,
+                                      **({"router_hosts": self.tls["hosts"],
+                                          "certs_dir": Path(self.tls["certs"]) if self.tls["certs"] else None}
+                                         if self.tls is not None else {}))
         alive = np.ones(n, dtype=bool)
         alive[dropped_robots(self.cfg.seed, n, self.cfg.faults.dropout)] = False
         adjacency = (self.topology.after_dropout(alive, self.cfg.topology.dropout_mode) if not alive.all()
                      else self.topology.adjacency)  # pre-run dropout rewires what the router enforces
-        router = router_config(self.endpoint, compile_acl(run, adjacency),
-                               str((self.run_dir / "zenoh" / "passwords.txt").resolve()))
+        if auth == "tls":
+            router = router_config(self.endpoint, compile_acl(run, adjacency, "tls"),
+                                   tls=pems(self.run_dir / "zenoh" / "tls", "router"))
+        else:
+            router = router_config(self.endpoint, compile_acl(run, adjacency),
+                                   str((self.run_dir / "zenoh" / "passwords.txt").resolve()))
         creds["router"] = write_router_config(self.run_dir, router)
         return creds
 
@@ -152,7 +204,7 @@ class Launch:
                                           "--run-dir", str(self.run_dir), *self.viz.cli_args("world")])
             self.children.wait_ready(["world"], cfg.fleet.startup_timeout_s)
             operator = read_credentials(files["operator"])
-            self.operator = Bus(client_config(self.endpoint, operator["user"], operator["password"]))
+            self.operator = Bus(client_config_for(operator))
             self.operator.subscribe(keys.world(self.record.run_id, "process"))
             dropped = set(dropped_robots(cfg.seed, n, cfg.faults.dropout))
             for i in range(n):
@@ -165,7 +217,8 @@ class Launch:
             if self.external:
                 print(f"zenfleet run: waiting for external robots {self.external}; on their hosts run\n  zenfleet "
                       f"robot --id ID --config {config_path} --credentials {files[robot_subject(0)].parent}/"
-                      f"robot_ID.json --connect tcp/<this host>:<port of {self.endpoint}>", file=sys.stderr)
+                      f"robot_ID.json --connect {self.endpoint.split('/')[0]}/<this host>:<port of {self.endpoint}>",
+                      file=sys.stderr)
             self.record.update_manifest(processes={name: c.pid for name, c in self.children.children.items()})
             world_code = self._watch(started)
             if world_code != 0:

@@ -34,7 +34,7 @@ from zenfleet.comm.messages import (
     encode_robot_message,
 )
 from zenfleet.comm.receive import ReceivePath
-from zenfleet.comm.zenoh_session import Bus, client_config
+from zenfleet.comm.zenoh_session import Bus, client_config_for
 from zenfleet.config import Config, ConfigError, load_config
 from zenfleet.fault_injection.links import LinkFaults
 from zenfleet.fault_injection.plan import build_timeline, dropped_robots
@@ -97,7 +97,7 @@ class RobotProcess:
 
             self.viz = RobotRecorder(self.run_id, n, robot_id, batch_ticks=25 if "save_path" in viz_target else 5,
                                      **viz_target)
-        self.bus = Bus(client_config(connect or creds["connect"], creds["user"], creds["password"]))
+        self.bus = Bus(client_config_for(creds, connect))
         self.bus.subscribe(keys.sensors(self.run_id, robot_id))
         for j in self.senders:
             self.bus.subscribe(keys.comm(self.run_id, j))
@@ -208,6 +208,8 @@ class RobotProcess:
         if tick > 0:
             self.acted[tick - 1] = frozenset(bundle.acted)
         lockstep = self.cfg.fleet.mode == "lockstep"
+        if tick == 0:
+            self._wait_for_neighbour_tokens()
         if tick > 0 and lockstep:
             self._wait_for_neighbours(tick)
         self.timing["wait_s"] += time.perf_counter() - t0
@@ -270,6 +272,14 @@ class RobotProcess:
                         and t + 1 + self.faults.delay(j, self.i, t) == tick):
                     out.append((t, j))
         return out
+
+    def _wait_for_neighbour_tokens(self) -> None:
+        """Before the first message: see every neighbour's liveliness token. The world starts once it sees them
+        all, but this robot may see them a little later (over TLS, measurably); a message sent before then
+        would not be counted as sent while its receiver counts it delivered, and the ledger would not balance."""
+        deadline = time.monotonic() + self.cfg.fleet.message_timeout_s
+        while not all(self.neighbour_alive.values()) and time.monotonic() < deadline:
+            self._pump(0.01)
 
     def _wait_for_neighbours(self, tick: int) -> None:
         deadline = time.monotonic() + self.cfg.fleet.message_timeout_s

@@ -47,14 +47,21 @@ def bridge_node(module: list[int]) -> int:
     return module[max(0, len(module) - 2)]
 
 
-def modular_hierarchical(n: int, n_modules: int = 2) -> np.ndarray:
-    """Complete modules of contiguous ids, consecutive modules joined by one bridge between their bridge nodes.
+def bridge_nodes(module: list[int], bridges: int = 1) -> list[int]:
+    """The members carrying a module's `bridges` bridges: the second-to-last, then backwards (wrapping)."""
+    count = min(bridges, len(module))
+    return [module[(len(module) - 2 - k) % len(module)] for k in range(count)]
 
-    N = 10 with 2 modules is the paper's MH: {0..4} and {5..9} complete, bridge 3-8."""
-    return modular_from_blocks(n, module_blocks(n, n_modules))
+
+def modular_hierarchical(n: int, n_modules: int = 2, bridges: int = 1) -> np.ndarray:
+    """Complete modules of contiguous ids, consecutive modules joined by `bridges` sparse links between their
+    bridge nodes.
+
+    N = 10 with 2 modules and 1 bridge is the paper's MH: {0..4} and {5..9} complete, bridge 3-8."""
+    return modular_from_blocks(n, module_blocks(n, n_modules), bridges)
 
 
-def modular_from_blocks(n: int, blocks: list[list[int]]) -> np.ndarray:
+def modular_from_blocks(n: int, blocks: list[list[int]], bridges: int = 1) -> np.ndarray:
     """Complete blocks joined in a chain by bridges (empty blocks skipped)."""
     blocks = [b for b in blocks if b]
     a = np.zeros((n, n), dtype=bool)
@@ -62,8 +69,8 @@ def modular_from_blocks(n: int, blocks: list[list[int]]) -> np.ndarray:
         idx = np.array(block)
         a[np.ix_(idx, idx)] = True
     for left, right in zip(blocks, blocks[1:], strict=False):
-        u, v = bridge_node(left), bridge_node(right)
-        a[u, v] = a[v, u] = True
+        for u, v in zip(bridge_nodes(left, bridges), bridge_nodes(right, bridges), strict=False):
+            a[u, v] = a[v, u] = True
     np.fill_diagonal(a, False)
     return a
 
@@ -78,6 +85,15 @@ def watts_strogatz(n: int, k: int, p: float, seed: int) -> np.ndarray:
 
     g = nx.watts_strogatz_graph(n, k, p, seed=seed)
     return from_edges(n, g.edges())
+
+
+def random_geometric_graph(n: int, mean_degree: float, seed: int,
+                           size_m: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+    """Range-limited links among n points drawn uniformly in a size_m square (seeded): the radius is the one
+    that gives `mean_degree` expected neighbours away from the edges, r = sqrt(k A / (pi (n - 1)))."""
+    positions = np.random.default_rng(seed).uniform(0.0, size_m, size=(n, 2))
+    radius = float(np.sqrt(mean_degree * size_m**2 / (np.pi * max(n - 1, 1))))
+    return random_geometric(positions, radius), positions
 
 
 def random_geometric(positions_m: np.ndarray, radius_m: float) -> np.ndarray:

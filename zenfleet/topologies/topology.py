@@ -25,6 +25,7 @@ class Topology:
     name: str
     adjacency: np.ndarray
     modules: tuple[tuple[int, ...], ...] = ()
+    bridges: int = 1
     sw_k: int = 0
     sw_p: float = 0.0
     sw_seed: int = 0
@@ -48,10 +49,10 @@ class Topology:
         principle over the survivors (paper 4.10): FC stays complete; the ring closes over the survivors in id
         order; MH keeps module membership, modules complete, and restores each bridge on the surviving member
         nearest the lost bridge node; SW is regenerated with the same k, p and seed over the survivors. A
-        custom file has no known principle: `preserve` falls back to removal."""
+        custom file or a random geometric graph has no principle beyond its links: `preserve` is removal."""
         alive = np.asarray(alive, dtype=bool)
         keep = np.flatnonzero(alive)
-        if mode == "none" or self.name == "custom":
+        if mode == "none" or self.name in ("custom", "rgg"):
             return self.adjacency & alive[:, None] & alive[None, :]
         if mode != "preserve":
             raise ValueError(f"unknown dropout mode {mode!r}")
@@ -63,7 +64,7 @@ class Topology:
         elif self.name in SW_K:
             sub = graphs.watts_strogatz(m, self.sw_k, self.sw_p, self.sw_seed)
         elif self.name == "mh":
-            return _modular_after_dropout(self.n, self.modules, alive)
+            return _modular_after_dropout(self.n, self.modules, alive, self.bridges)
         else:
             raise ValueError(f"no dropout rule for topology {self.name!r}")
         out = np.zeros_like(self.adjacency)
@@ -71,22 +72,23 @@ class Topology:
         return out
 
 
-def _modular_after_dropout(n: int, modules, alive: np.ndarray) -> np.ndarray:
+def _modular_after_dropout(n: int, modules, alive: np.ndarray, bridges: int = 1) -> np.ndarray:
     survivors = []
     for module in modules:
         members = [i for i in module if alive[i]]
         if not members:
             continue
-        lost_bridge = graphs.bridge_node(list(module))
-        # The surviving member nearest the original bridge node takes over its bridges (ties: lower id).
-        carrier = min(members, key=lambda i: (abs(i - lost_bridge), i))
-        survivors.append((members, carrier))
+        # The surviving member nearest each original bridge node takes over its bridge (ties: lower id).
+        lost = graphs.bridge_nodes(list(module), bridges)
+        carriers = [min(members, key=lambda i, b=b: (abs(i - b), i)) for b in lost]
+        survivors.append((members, carriers))
     a = np.zeros((n, n), dtype=bool)
     for members, _ in survivors:
         idx = np.array(members)
         a[np.ix_(idx, idx)] = True
-    for (_, u), (_, v) in zip(survivors, survivors[1:], strict=False):
-        a[u, v] = a[v, u] = True
+    for (_, left), (_, right) in zip(survivors, survivors[1:], strict=False):
+        for u, v in zip(left, right, strict=False):
+            a[u, v] = a[v, u] = True
     np.fill_diagonal(a, False)
     return a
 
@@ -104,7 +106,11 @@ def build_topology(cfg: TopologyConfig, n: int) -> Topology:
         return Topology(cfg.name, adjacency, sw_k=k, sw_p=cfg.sw_p, sw_seed=cfg.sw_seed)
     if cfg.name == "mh":
         blocks = graphs.module_blocks(n, min(cfg.modules, n))
-        return Topology("mh", graphs.modular_from_blocks(n, blocks), modules=tuple(tuple(b) for b in blocks))
+        adjacency = graphs.modular_from_blocks(n, blocks, cfg.bridges)
+        return Topology("mh", adjacency, modules=tuple(tuple(b) for b in blocks), bridges=cfg.bridges)
+    if cfg.name == "rgg":
+        adjacency, _ = graphs.random_geometric_graph(n, cfg.rgg_degree, cfg.rgg_seed)
+        return Topology("rgg", adjacency)
     if cfg.name == "custom":
         return Topology("custom", load_adjacency(cfg.path, n))
     raise ValueError(f"unknown topology {cfg.name!r}")

@@ -16,7 +16,7 @@ from zenfleet.run_record import CONFIG, RunRecord, interrupt_on_sigterm
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="zenfleet train", description=__doc__)
     add_config_args(parser)
-    parser.add_argument("--topology", help="fc | ring | sw | sw4 | mh | custom (= --set topology.name=...)")
+    parser.add_argument("--topology", help="fc | ring | sw | sw4 | mh | rgg | custom (= --set topology.name=...)")
     parser.add_argument("--hidden", type=int, help="policy width H (= --set policy.hidden=...)")
     parser.add_argument("--steps", type=int, help="env steps to train (= --set train.steps=...; default 2e6)")
     parser.add_argument("--envs", type=int, help="fleets stepped together (= --set train.n_envs=...)")

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-ORDER = ("fc", "ring", "sw", "sw4", "mh")
-COLOURS = {"fc": "#d62728", "ring": "#ff7f0e", "sw": "#2ca02c", "sw4": "#17becf", "mh": "#1f77b4"}
+ORDER = ("fc", "ring", "sw", "sw4", "rgg", "mh")
+COLOURS = {"fc": "#d62728", "ring": "#ff7f0e", "sw": "#2ca02c", "sw4": "#17becf", "rgg": "#9467bd", "mh": "#1f77b4"}
 
 
 def _plt():
@@ -168,3 +168,35 @@ def _line_band(x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> tuple[np.ndarr
     G = np.column_stack([np.ones_like(grid), grid])
     se = np.sqrt(np.einsum("ij,jk,ik->i", G, cov, G))
     return G @ beta, 1.96 * se
+
+
+def percolation_panels(curves: dict, results: dict, kind: str, families, sizes, path: Path) -> Path:
+    """A panel per family (rows) and N (columns): the expected largest-component fraction from theory (site
+    for dropout, bond for loss), the survivors' measured largest component, and the normalised performance
+    (0-1) against the removal fraction."""
+    plt = _plt()
+    mode = "site" if kind == "dropout" else "bond"
+    fig, axes = plt.subplots(len(families), len(sizes), figsize=(3 * len(sizes), 2.4 * len(families)),
+                             sharex=True, sharey=True, squeeze=False)
+    for r, family in enumerate(families):
+        for c, n in enumerate(sizes):
+            ax = axes[r][c]
+            theory = curves.get((family, n, mode))
+            if theory is not None:
+                ax.plot(np.linspace(0.0, 1.0, len(theory)), theory, color="0.3", label=f"theory ({mode})")
+            e = results.get((family, n, kind))
+            if e:
+                x = np.asarray(e["levels"])
+                ax.plot(x, np.asarray(e["performance"]) / 100, "o-", color=COLOURS.get(family, "k"),
+                        label="performance (norm.)")
+                if "largest_component" in e:
+                    ax.plot(x, e["largest_component"], "s--", color="0.6", label="measured largest comp.")
+            ax.axhline(0.5, color="0.85", lw=0.8)
+            ax.set_title(f"{family.upper()}, N = {n}", fontsize=9)
+            if r == len(families) - 1:
+                ax.set_xlabel(f"{kind} fraction")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -32,7 +32,7 @@ from zenfleet.comm.messages import (
     decode_report,
     encode_sensors,
 )
-from zenfleet.comm.zenoh_session import Bus, client_config
+from zenfleet.comm.zenoh_session import Bus, client_config_for
 from zenfleet.config import Config, ConfigError, load_config
 from zenfleet.fault_injection.coordinator import FaultCoordinator
 from zenfleet.fault_injection.links import LinkFaults
@@ -78,7 +78,7 @@ class WorldServer:
         # Lost at some point (killed, or its link dropped): its side of the ledger is incomplete.
         self.restarted = np.zeros(self.n, dtype=bool)
         self.files = RunFiles(run_dir)
-        self.bus = Bus(client_config(connect or creds["connect"], creds["user"], creds["password"]))
+        self.bus = Bus(client_config_for(creds, connect))
         # One subscriber per robot key, not robot/*/action: a robot learns of a subscription only through its
         # own ACL rules, and a wildcard one is not wholly covered by them (delivery then became erratic).
         for i in range(self.n):

@@ -1,0 +1,1 @@
+"""Stress scripts: percolation theory against the emulator, and fleets far past 10 robot processes."""
