@@ -18,6 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from zenfleet.stress.scale import resources
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -28,17 +30,6 @@ def zenfleet(*args: str) -> tuple[dict, float]:
     if out.returncode != 0:
         raise SystemExit(f"zenfleet {' '.join(args)} failed ({out.returncode}):\n{out.stderr[-3000:]}")
     return json.loads(out.stdout), wall
-
-
-def resources(run_dir: Path) -> dict[str, dict]:
-    """The RESOURCES line each process wrote into its log."""
-    out = {}
-    for log in (run_dir / "logs").glob("*.log"):
-        for line in log.read_text().splitlines():
-            if line.startswith("RESOURCES "):
-                rec = json.loads(line.split(" ", 1)[1])
-                out[rec["process"]] = rec
-    return out
 
 
 def main() -> int:

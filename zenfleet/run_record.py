@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import secrets
@@ -12,6 +13,8 @@ import time
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from zenfleet import __version__
 from zenfleet.config import Config, config_to_dict, dumps_toml
@@ -206,3 +209,15 @@ def _jsonable(obj: Any) -> Any:
         return obj.item()
     raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
+
+def strict_json(obj: Any) -> Any:
+    """Plain JSON data with NaN and infinities as null (strict readers reject them), numpy scalars unwrapped."""
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [strict_json(v) for v in obj]
+    return obj

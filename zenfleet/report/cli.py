@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from zenfleet.report.sections import (
     scale_section,
     table,
 )
+from zenfleet.run_record import strict_json
 
 DISCUSSION = "\n".join([
     "Why our numbers differ from the paper's, as far as we can tell:",
@@ -78,20 +78,9 @@ def build(df: pd.DataFrame, out: Path, n_boot: int = 200, title: str = "zenfleet
     (out / "report.html").write_text(to_html(text, title))
     numbers = {"experiments": kinds, "sections": {s.title: s.numbers for s in sections},
                "comparison": [dict(zip(("quantity", "paper", "ours"), r, strict=True)) for r in comparison]}
-    (out / "analysis.json").write_text(json.dumps(_strict(numbers), indent=2, default=_plain) + "\n")
+    (out / "analysis.json").write_text(json.dumps(strict_json(numbers), indent=2, default=_plain) + "\n")
     return {"report": str(out / "report.md"), "html": str(out / "report.html"), "experiments": kinds,
             "figures": sorted(p.name for p in figures.glob("*.png"))}
-
-
-def _strict(obj):
-    """NaN and infinities as null: strict JSON readers reject them."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {str(k): _strict(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_strict(v) for v in obj]
-    return obj
 
 
 def _plain(obj):

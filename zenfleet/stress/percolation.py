@@ -15,6 +15,7 @@ from zenfleet.analysis.robustness import collapse_point, normalise
 from zenfleet.config import ConfigError, load_config
 from zenfleet.experiments.runner import GridRunner
 from zenfleet.experiments.spec import GridConfig, SweepConfig, check_plans, expand
+from zenfleet.run_record import strict_json
 from zenfleet.topologies import build_topology
 from zenfleet.topologies.percolation import (
     half_point,
@@ -134,7 +135,7 @@ def run(args) -> dict:
     (out / "percolation.md").write_text(_markdown(theory_rows, comparison, args, figures))
     summary = {"theory": theory_rows, "comparison": comparison, "figures": figures,
                "empirical": {f"{f}_n{n}_{k}": v for (f, n, k), v in results.items()}, "metric": args.metric}
-    (out / "percolation.json").write_text(json.dumps(_strict(summary), indent=2) + "\n")
+    (out / "percolation.json").write_text(json.dumps(strict_json(summary), indent=2) + "\n")
     return summary
 
 
@@ -154,11 +155,13 @@ def _pct(x: float) -> str:
 
 
 def _markdown(theory_rows, comparison, args, figures) -> str:
+    swept = [k for k, levels in (("dropout", args.dropout), ("loss", args.loss)) if levels]
+    runs = (f"sweeps of {' and '.join(swept)}: {args.replicates} runs per level, each {args.seconds:g} s in "
+            f"{args.mode} mode, the scripted baseline; performance = `{args.metric}` normalised 0-100 within each "
+            "sweep; collapse = below 50 % of the unperturbed mean (interpolated)." if swept else "theory only.")
     lines = ["# Percolation: theory against the emulator", "",
-             f"Families {', '.join(args.families)}; N in {', '.join(map(str, args.sizes))}; runs per level: "
-             f"{args.replicates}, each {args.seconds:g} s in {args.mode} mode, the scripted baseline; "
-             f"performance = `{args.metric}` normalised 0-100 within each sweep; collapse = below 50 % of the "
-             "unperturbed mean (interpolated).", "",
+             f"Families {', '.join(args.families)}; N in {', '.join(map(str, args.sizes))}; {runs} A graph "
+             "already split below half of N before any removal shows a half point of 0.", "",
              "## Thresholds", "",
              "| family | N | kappa | Molloy-Reed f_c | NB lambda_max | NB f_c | site half (exact/MC) | bond half |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -180,18 +183,6 @@ def _markdown(theory_rows, comparison, args, figures) -> str:
     lines += ["", *(f"![{Path(f).stem}]({Path(f).name})" for f in figures), "",
               "## Packet loss is not bond percolation", "", LOSS_NOTE, ""]
     return "\n".join(lines)
-
-
-def _strict(obj):
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {str(k): _strict(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_strict(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return _strict(obj.item())
-    return obj
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -228,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{parser.prog}: interrupted; rerun to resume ({args.out})", file=sys.stderr)
         return 130
     if args.json:
-        print(json.dumps(_strict(summary), indent=2))
+        print(json.dumps(strict_json(summary), indent=2))
     else:
         print(f"percolation: {Path(args.out) / 'percolation.md'}")
     return 0
