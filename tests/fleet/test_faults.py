@@ -89,23 +89,26 @@ def test_a_revived_robot_rejoins_and_acts(tmp_path):
 
 def test_live_faults_take_effect_by_the_next_tick(tmp_path):
     run = tmp_path / "r"
-    with Launch(run, "--seconds", "40", "--set", "world.n_robots=4", "--topology", "ring") as launch:
+    # Long enough (2000 ticks, ~20 s here) that the fault commands, each a new process, land during the run.
+    with Launch(run, "--seconds", "400", "--set", "world.n_robots=4", "--topology", "ring") as launch:
         launch.wait_started()
 
         def fault(*words: str) -> dict:
             out = subprocess.run([sys.executable, "-m", "zenfleet", "fault", "--run", str(run), "--json", *words],
                                  capture_output=True, text=True, cwd=REPO, timeout=60)
-            return {"code": out.returncode, **(json.loads(out.stdout) if out.stdout.strip() else {})}
+            reply = json.loads(out.stdout) if out.stdout.strip() else {}
+            return {"code": out.returncode, "stderr": out.stderr[-300:], **reply}
 
         status = fault("status")
         assert status["code"] == 0 and status["alive"] == [0, 1, 2, 3]
         cut = fault("cut", "1-2")
-        assert cut["code"] == 0 and cut["ok"] and cut["effective_tick"] <= fault("status")["tick"]
+        now = fault("status")
+        assert cut["code"] == 0 and cut["ok"] and cut["effective_tick"] <= now["tick"], (cut, now)
         assert fault("loss", "2")["code"] == 1  # refused: not a probability
         assert fault("kill", "9")["code"] == 1  # refused: no such robot
         _wait_for(lambda: json.loads((run / "metrics.json").read_text()).get("tick", 0) >= 150, 120,
                   "ticks after the cut", launch.proc)
-        assert launch.proc.wait(120) == 0
+        assert launch.proc.wait(300) == 0
     metrics = json.loads((run / "metrics.json").read_text())
     effective = cut["effective_tick"]
     assert metrics["ledger_ok"]
@@ -113,7 +116,8 @@ def test_live_faults_take_effect_by_the_next_tick(tmp_path):
     applied = next(e for e in events if e["kind"] == "fault" and e["action"] == "cut")
     assert applied["tick"] == effective and applied["target"] == "1-2"
     # Every message on 1-2 from the cut on was lost, none elsewhere: 2 directions x ticks after the cut.
-    assert metrics["messages"]["dropped_fault"] == 2 * (200 - effective)
+    assert metrics["tick"] == 2000 and effective < 2000
+    assert metrics["messages"]["dropped_fault"] == 2 * (2000 - effective)
 
 
 def test_pre_run_dropout_starts_only_the_survivors_with_their_acl(tmp_path):

@@ -50,7 +50,7 @@ from zenfleet.world_server.frame import SensorFrame
 WORLD_GRACE_S = 1.0  # the world's token may blink while this robot's own link reconnects
 
 
-class Stop(Exception):
+class Stop(BaseException):  # not Exception: a broad `except Exception` (message decoding) must not eat it
     pass
 
 

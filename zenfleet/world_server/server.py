@@ -50,7 +50,7 @@ _NO_REPORT = RobotReport(-1, -1, np.zeros(0, np.float32), np.zeros((0, 4), np.in
 
 
 
-class Stop(Exception):
+class Stop(BaseException):  # not Exception: a broad `except Exception` (message decoding) must not eat it
     """SIGTERM / SIGINT: end the run now, writing what there is."""
 
 
