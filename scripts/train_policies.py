@@ -56,13 +56,15 @@ def train(name: str, topology: str, hidden: int, steps: int, eval_every: int, ru
     return json.loads((run / "manifest.json").read_text())["summary"]
 
 
-def fleet_eval(grid_dir: Path) -> dict[str, list[dict]]:
-    """Every checkpoint in the distributed fleet on seeds 2000-2004: the paper grid (configs/grids/paper.toml,
-    resumable), whose 60 runs are exactly these; its day effects are the emulated lab days."""
-    log = grid_dir.parent / "grid-paper.log"
+def fleet_eval(grid_dir: Path, mode: str = "fleet") -> dict[str, list[dict]]:
+    """Every checkpoint on seeds 2000-2004: the paper grid (configs/grids/paper.toml, resumable), whose 60 runs
+    are exactly these; its day effects are the emulated lab days. `mode` twin plays the same runs in-process
+    (bit-identical to the fleet for a seed, tested)."""
+    log = grid_dir.parent / f"{grid_dir.name}.log"
     grid_dir.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as f:
-        done = zenfleet("grid", "configs/grids/paper.toml", "--out", str(grid_dir), "--json", log=f)
+        done = zenfleet("grid", "configs/grids/paper.toml", "--out", str(grid_dir), "--mode", mode, "--json",
+                        log=f)
     if done.returncode != 0:
         raise SystemExit(f"the paper grid failed (see {log}):\n{done.stdout[-2000:]}")
     with open(grid_dir / "results.csv", newline="") as f:
@@ -70,7 +72,7 @@ def fleet_eval(grid_dir: Path) -> dict[str, list[dict]]:
     out: dict[str, list[dict]] = {}
     for r in rows:
         out.setdefault(f"{r['topology']}_h{r['hidden']}", []).append(
-            {"seed": int(r["seed"]), "block": int(r["block"]), "transport": int(r["transport"]),
+            {"seed": int(r["seed"]), "block": int(r["block"]), "mode": r["mode"], "transport": int(r["transport"]),
              **{k: float(r[k]) for k in ("map_accuracy", "energy_j", "score", "wall_time_s")},
              "ledger_ok": r["ledger_ok"] == "True"})
     return out
@@ -82,6 +84,8 @@ def main() -> int:
     parser.add_argument("--eval-every", type=int, default=16000)
     parser.add_argument("--only", nargs="*", help="conditions, e.g. mh_h128")
     parser.add_argument("--skip-fleet", action="store_true", help="no distributed-fleet evaluation")
+    parser.add_argument("--grid-mode", choices=("fleet", "twin"), default="fleet",
+                        help="play the evaluation grid in the fleet (default) or in-process")
     parser.add_argument("--runs", default="runs/policies")
     args = parser.parse_args()
     out, runs = REPO / "policies", REPO / args.runs
@@ -100,7 +104,9 @@ def main() -> int:
         entry.update({"topology": topology, "hidden": int(hidden), "training": trained})
         summary_path.write_text(json.dumps(summary, indent=2) + "\n")
     if not args.skip_fleet:
-        fleet = fleet_eval(runs / "grid-paper")
+        name = "grid-paper" if args.grid_mode == "fleet" else "grid-paper-twin"
+        fleet = fleet_eval(runs / name, args.grid_mode)
+        summary["budget"]["evaluation_mode"] = args.grid_mode
         for name in args.only or names:
             results = fleet[name]
             entry = summary["conditions"][name]

@@ -54,6 +54,16 @@ def test_a_twin_grid_writes_one_row_per_run_and_resumes(tmp_path):
     more = json.loads(zenfleet("grid", str(SMOKE), "--mode", "twin", "--set", "seconds=4.0", "--set",
                                "replicates=3", "--out", str(out), "--json").stdout)
     assert more["ran"] == 2 and more["completed"] == 6
+    # the same runs named from another working directory are the same runs (the folder is compared resolved)
+    again = subprocess.run([sys.executable, "-m", "zenfleet", "grid", str(SMOKE), "--mode", "twin", "--set",
+                            "seconds=4.0", "--set", "replicates=3", "--out", str(out), "--json"],
+                           capture_output=True, text=True, cwd=tmp_path, timeout=600,
+                           env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert again.returncode == 0 and json.loads(again.stdout)["ran"] == 0, again.stderr
+    # a changed run (other arguments, same name) is never deleted: the grid refuses
+    conflict = zenfleet("grid", str(SMOKE), "--mode", "twin", "--set", "seconds=5.0", "--out", str(out))
+    assert conflict.returncode == 2 and "completed runs" in conflict.stderr
+    assert len(rows(out)) == 6 and (out / "runs" / "ring_h128_r0" / "metrics.json").is_file()
 
 
 def test_a_bad_grid_fails_before_any_run_starts(tmp_path):

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from zenfleet.config import ConfigError
-from zenfleet.experiments.runner import GridRunner
+from zenfleet.experiments.runner import GridConflict, GridRunner
 from zenfleet.experiments.spec import check_plans, expand, load_grid
 
 
@@ -49,6 +49,9 @@ def main(argv: list[str] | None = None) -> int:
     runner = GridRunner(grid, plans, out, jobs=args.jobs, progress=not args.quiet)
     try:
         summary = runner.run()
+    except GridConflict as exc:
+        print(f"{parser.prog}: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"{parser.prog}: interrupted; rerun the same command to resume ({out})", file=sys.stderr)
         return 130

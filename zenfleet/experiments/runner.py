@@ -24,6 +24,10 @@ from zenfleet.run_record import write_json_atomic
 RESULTS = "results.csv"
 
 
+class GridConflict(RuntimeError):
+    """The grid folder holds completed runs of another grid (other arguments under the same names)."""
+
+
 class GridRunner:
     """One grid folder: grid.toml (the resolved grid), runs/<run>/ (each run's folder), results.csv (a row
     per run, rewritten after every run), normalisation.json and grid.json (progress and status)."""
@@ -52,15 +56,21 @@ class GridRunner:
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "runs").mkdir(exist_ok=True)
         (self.out / "grid.toml").write_text(dumps_toml({"grid": config_to_dict(self.grid)}))
-        todo = []
+        todo, foreign = [], []
         for plan in self.plans:
             folder = self.out / "runs" / plan.name
             figures = read_run(folder)
             if figures is not None and self._same_argv(folder, plan):
                 self.rows[plan.name] = results_row(plan, self.grid.name, self.grid.mode, figures)
-            else:
+            elif figures is not None:
+                foreign.append(plan.name)
+            else:  # unfinished: start it again
                 shutil.rmtree(folder, ignore_errors=True)
                 todo.append(plan)
+        if foreign:  # a completed run is never thrown away: it may be hours of work
+            raise GridConflict(f"{len(foreign)} completed runs in {self.out / 'runs'} were made with other "
+                               f"arguments ({', '.join(foreign[:3])}{' ...' if len(foreign) > 3 else ''}): use "
+                               "another --out, or delete them to rerun")
         skipped, started = len(self.plans) - len(todo), time.monotonic()
         self._status("running", skipped=skipped)
         self._say(f"grid {self.grid.name}: {len(self.plans)} runs ({skipped} done already), {self.grid.mode} mode, "
@@ -126,8 +136,16 @@ class GridRunner:
                        "error": lines[-1] if lines else ""}
 
     def _same_argv(self, folder: Path, plan: RunPlan) -> bool:
+        """The run was made by this plan: its arguments match, the run folder compared as a resolved path."""
+        def canonical(argv: list[str]) -> list[str]:
+            out = list(argv)
+            if "--out" in out:
+                k = out.index("--out") + 1
+                out[k] = str(Path(out[k]).resolve())
+            return out
+
         manifest = json.loads((folder / "manifest.json").read_text())
-        return manifest.get("argv") == self.argv(plan)
+        return canonical(manifest.get("argv", [])) == canonical(self.argv(plan))
 
     def _on_sigterm(self, signum, frame) -> None:
         raise KeyboardInterrupt
