@@ -22,17 +22,21 @@ def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] 
     """Defaults, then the TOML file at `path` (if any), then `key=value` overrides; validated."""
     data = config_to_dict(Config())
     if path is not None:
-        path = Path(path)
-        try:
-            file_data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError("<file>", f"config file not found: {path}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError("<file>", f"{path} is not valid TOML: {exc}") from None
-        data = merge_tables(data, file_data)
+        data = merge_tables(data, read_toml(path))
     for override in overrides:
         data = apply_override(data, override)
     return config_from_dict(data)
+
+
+def read_toml(path: str | Path, what: str = "config") -> dict[str, Any]:
+    """A TOML file's tables; ConfigError('<file>') if it is missing or not TOML."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError("<file>", f"{what} file not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("<file>", f"{path} is not valid TOML: {exc}") from None
 
 
 def save_config(cfg: Config, path: str | Path) -> None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import itertools
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -106,19 +105,12 @@ class RunPlan:
 
 def load_grid(path: str | Path, overrides: tuple[str, ...] = ()) -> GridConfig:
     """The grid in a TOML file (table [grid]), with `grid.key=value` overrides; errors name the key."""
-    from zenfleet.config.loader import apply_override
+    from zenfleet.config.loader import apply_override, read_toml
 
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError("<file>", f"grid file not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("<file>", f"{path} is not valid TOML: {exc}") from None
+    data = read_toml(path, "grid")
     for override in overrides:
         data = apply_override(data, override if override.startswith("grid.") else f"grid.{override}")
-    grid = config_from_dict(data, GridFile).grid
-    return grid
+    return config_from_dict(data, GridFile).grid
 
 
 def resolve_path(relative_to: Path, text: str) -> str:

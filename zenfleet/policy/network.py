@@ -32,8 +32,12 @@ def n_parameters(hidden: int) -> int:
 
 def init_policy(hidden: int, seed: int) -> PolicyNet:
     """Freshly initialised weights (torch's default init) from a seed, independent of global RNG state."""
+    return seeded_init(PolicyNet(hidden), seed)
+
+
+def seeded_init(net: nn.Module, seed: int) -> nn.Module:
+    """torch's default Linear init, U(+-1/sqrt(fan_in)) for weights and biases, drawn from `seed` alone."""
     gen = torch.Generator().manual_seed(seed)
-    net = PolicyNet(hidden)
     with torch.no_grad():
         for module in net.modules():
             if isinstance(module, nn.Linear):

@@ -24,6 +24,7 @@ import torch
 from torch import nn
 
 from zenfleet.config.schema import TrainConfig
+from zenfleet.policy.network import seeded_init
 
 
 def condition_seed(master_seed: int, topology: str, hidden: int) -> int:
@@ -45,15 +46,7 @@ class Critic(nn.Module):
 
 
 def init_critic(state_dim: int, hidden: int, seed: int) -> Critic:
-    gen = torch.Generator().manual_seed(seed)
-    critic = Critic(state_dim, hidden)
-    with torch.no_grad():
-        for module in critic.modules():
-            if isinstance(module, nn.Linear):
-                bound = 1.0 / module.in_features ** 0.5
-                module.weight.uniform_(-bound, bound, generator=gen)
-                module.bias.uniform_(-bound, bound, generator=gen)
-    return critic
+    return seeded_init(Critic(state_dim, hidden), seed)
 
 
 def state_dim(n_robots: int, obs_dim: int) -> int:
