@@ -5,6 +5,11 @@ is skipped, an interrupted one resumed); its checkpoint and curves are copied to
 checkpoint plays 5 seeds in the distributed fleet (the paper grid, `zenfleet grid configs/grids/paper.toml`),
 and policies/evaluation.json holds the numbers as they come out.
 Usage: python scripts/train_policies.py [--steps 32000] [--eval-every 16000] [--only mh_h128] [--skip-fleet]
+
+`--scale` instead trains MH at every H of the scale sweep (configs/grids/scale.toml, 32-4096) with one reduced
+budget (default 8000 env steps: a PPO update at H = 4096 takes ~2 min here) into policies/scale/, then plays
+the scale grid in the in-process twin (runs/grids/scale). The large checkpoints are not committed (134 MB at
+H = 4096); the seeds make them reproducible.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import shutil
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -80,14 +86,18 @@ def fleet_eval(grid_dir: Path, mode: str = "fleet") -> dict[str, list[dict]]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--steps", type=int, default=32000, help="env steps per condition")
-    parser.add_argument("--eval-every", type=int, default=16000)
+    parser.add_argument("--steps", type=int, help="env steps per condition (default 32000; 8000 with --scale)")
+    parser.add_argument("--eval-every", type=int, help="default 16000; with --scale only at the end")
+    parser.add_argument("--scale", action="store_true", help="the scale sweep's MH checkpoints and grid instead")
     parser.add_argument("--only", nargs="*", help="conditions, e.g. mh_h128")
     parser.add_argument("--skip-fleet", action="store_true", help="no distributed-fleet evaluation")
     parser.add_argument("--grid-mode", choices=("fleet", "twin"), default="fleet",
                         help="play the evaluation grid in the fleet (default) or in-process")
     parser.add_argument("--runs", default="runs/policies")
     args = parser.parse_args()
+    if args.scale:
+        return scale(args.steps or 8000, REPO / args.runs / "scale", REPO / "policies" / "scale")
+    args.steps, args.eval_every = args.steps or 32000, args.eval_every or 16000
     out, runs = REPO / "policies", REPO / args.runs
     out.mkdir(exist_ok=True)
     runs.mkdir(parents=True, exist_ok=True)
@@ -116,6 +126,28 @@ def main() -> int:
             summary_path.write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps({n: summary["conditions"][n].get("fleet_mean") for n in args.only or names}, indent=2))
     return 0
+
+
+def scale(steps: int, runs: Path, out: Path) -> int:
+    """MH at every H of the scale sweep with one budget, then the sweep itself in the twin."""
+    grid_file = REPO / "configs" / "grids" / "scale.toml"
+    hidden = tomllib.loads(grid_file.read_text())["grid"]["hidden"]
+    out.mkdir(parents=True, exist_ok=True)
+    runs.mkdir(parents=True, exist_ok=True)
+    summary = {"budget": {"env_steps_per_condition": steps, "agent_steps_per_condition": steps * 10,
+                          "paper_env_steps": 2_000_000, "topology": "mh"}, "conditions": {}}
+    for h in hidden:
+        started = time.time()
+        trained = train(f"mh_h{h}", "mh", h, steps, steps, runs, out)
+        summary["conditions"][f"mh_h{h}"] = {"hidden": h, "training": trained,
+                                            "script_wall_s": round(time.time() - started, 1)}
+        (out / "training.json").write_text(json.dumps(summary, indent=2) + "\n")
+    grid_dir = REPO / "runs" / "grids" / "scale"
+    grid_dir.parent.mkdir(parents=True, exist_ok=True)
+    with open(grid_dir.parent / "scale.log", "a") as f:
+        done = zenfleet("grid", str(grid_file), "--out", str(grid_dir), "--json", log=f)
+    print(done.stdout)
+    return done.returncode
 
 
 if __name__ == "__main__":

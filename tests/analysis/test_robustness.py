@@ -13,6 +13,7 @@ from zenfleet.analysis.robustness import (
     normalise,
     score_with_weights,
     weight_sensitivity,
+    within_noise,
 )
 
 
@@ -39,6 +40,10 @@ def test_collapse_points_per_topology_from_run_means():
     assert out.loc["a", "collapse_point"] == pytest.approx(0.1)  # mean 40 at 0.1 is exactly 50 % of 80: not below
     assert math.isnan(out.loc["b", "collapse_point"])
     assert out.loc["a", "curve"] == {0.0: 80.0, 0.1: 40.0, 0.2: 10.0}
+    assert out.loc["a", "drop_resolved"]  # a drop of 70 against a pooled standard error of 11.5
+    wobble = df.assign(score_norm=[90, 70, 85, 65, 80, 60] * 2)  # a drop of 5 against the same noise
+    assert within_noise(collapse_points(wobble, "loss").set_index("topology").loc["a", "drop_resolved"])
+    assert not within_noise(None) and not within_noise(float("nan")) and not within_noise(True)
 
 
 def test_normalise_min_max_and_by_group():

@@ -145,6 +145,8 @@ def test_ctrl_c_ends_the_run_cleanly_with_partial_results(tmp_path):
 def test_a_crashed_robot_ends_the_run_as_failed(tmp_path):
     with Launch(tmp_path / "r", "--seconds", "2000", "--set", "world.n_robots=3") as launch:
         pids = launch.wait_started()
+        # kill it once ticks are being recorded, so there is a partial trajectory to keep
+        _wait_for(lambda: (launch.run / "trajectory.csv").exists(), 60, "the first tick", launch.proc)
         os.kill(pids["robot_01"], signal.SIGKILL)
         code, manifest = _finish(launch)
     assert code != 0 and manifest["status"] == "failed" and "robot_01" in manifest["error"]

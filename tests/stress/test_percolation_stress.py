@@ -28,6 +28,19 @@ def test_empirical_collapse_and_the_survivors_largest_component():
     assert e["lcc_half_point"] == pytest.approx(0.2 + (0.5 - 0.6) / (0.3 - 0.6) * 0.2)
 
 
+def test_a_drop_within_the_replicates_noise_is_not_a_resolved_collapse():
+    noisy = pd.DataFrame({"status": "completed", "loss": [0.0, 0.0, 0.1, 0.1, 0.2, 0.2],
+                          "map_accuracy": [96.0, 96.4, 95.9, 96.3, 95.7, 96.1]})
+    e = empirical(noisy, "loss", "map_accuracy", n=10)
+    assert math.isfinite(e["collapse_point"])  # min-max stretches the wobble to 0-100 ...
+    assert e["raw_drop"] == pytest.approx(0.3) and e["drop_stderr"] == pytest.approx(math.sqrt(0.08))
+    assert e["drop_resolved"] is False  # ... but 0.3 is under 3 x 0.28
+    clear = noisy.assign(map_accuracy=[96.0, 96.4, 80.0, 80.4, 50.0, 50.4])
+    assert empirical(clear, "loss", "map_accuracy", n=10)["drop_resolved"] is True
+    single = noisy.iloc[::2]
+    assert empirical(single, "loss", "map_accuracy", n=10)["drop_resolved"] is None
+
+
 def test_comparison_pairs_dropout_with_site_and_loss_with_bond():
     theory = [{"family": "ring", "n": 10, "molloy_reed_fc": 0.0, "nonbacktracking_fc": 0.0, "site_half": 0.31,
                "bond_half": 0.40}]

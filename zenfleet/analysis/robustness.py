@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pandas as pd
 
@@ -61,14 +63,37 @@ def collapse_point(levels, performance, baseline: float | None = None, fraction:
     return float(x0 + (threshold - y0) * (x1 - x0) / (y1 - y0))
 
 
+def drop_against_noise(df: pd.DataFrame, kind: str, metric: str, z: float = 3.0) -> dict:
+    """Whether the sweep's largest drop of the raw metric (unperturbed level mean minus the lowest level mean)
+    stands out of the run-to-run noise: more than z standard errors of a difference of two level means, the
+    standard error pooled from the replicates within levels. Min-max normalisation stretches any curve to
+    0-100, so a collapse point of a curve that only wobbles within noise says nothing; None: too few
+    replicates to tell. Scale-free: the same on a metric and on its min-max normalisation."""
+    groups = df.groupby(kind)[metric]
+    means, sds, counts = groups.mean().sort_index(), groups.std(ddof=1), groups.count()
+    drop = float(means.iloc[0] - means.min())
+    usable = counts >= 2
+    if not usable.any():
+        return {"raw_drop": drop, "drop_stderr": None, "drop_resolved": None}
+    pooled_var = float(((counts[usable] - 1) * sds[usable] ** 2).sum() / (counts[usable] - 1).sum())
+    stderr = math.sqrt(pooled_var * 2.0 / float(counts.mean()))
+    return {"raw_drop": drop, "drop_stderr": stderr, "drop_resolved": bool(drop > z * stderr)}
+
+
+def within_noise(drop_resolved) -> bool:
+    """True only where drop_against_noise said the drop is not resolved (None or NaN: could not tell)."""
+    return drop_resolved is not None and drop_resolved == drop_resolved and not bool(drop_resolved)
+
+
 def collapse_points(df: pd.DataFrame, level: str, value: str = "score_norm", group: str = "topology",
                     fraction: float = 0.5) -> pd.DataFrame:
-    """Per group: mean performance at each level (over its runs) and the collapse point against that group's
-    unperturbed (lowest) level."""
+    """Per group: mean performance at each level (over its runs), the collapse point against that group's
+    unperturbed (lowest) level, and whether its largest drop stands out of the noise (drop_against_noise)."""
     rows = []
     for key, part in df.groupby(group):
         curve = part.groupby(level)[value].mean().sort_index()
         rows.append({group: key, "baseline": float(curve.iloc[0]),
                      "collapse_point": collapse_point(curve.index, curve.values, fraction=fraction),
+                     "drop_resolved": drop_against_noise(part, level, value)["drop_resolved"],
                      "curve": {float(k): float(v) for k, v in curve.items()}})
     return pd.DataFrame(rows)

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 
 from zenfleet.analysis import stats
-from zenfleet.analysis.robustness import collapse_points, normalise, weight_sensitivity
+from zenfleet.analysis.robustness import collapse_points, normalise, weight_sensitivity, within_noise
 from zenfleet.report.paper import ORDERING, PAPER, TOPOLOGY_H128
 from zenfleet.viz import paper_figures as figs
 
@@ -259,17 +259,20 @@ def robustness_section(name: str, df: pd.DataFrame, level: str, figures: Path, t
     s.numbers["collapse_points"] = cp.to_dict(orient="records")
     levels = sorted(df[level].unique())
     rows = [[r["topology"].upper(), *(f"{r['curve'].get(float(v), math.nan):.1f}" for v in levels),
-             "never" if not math.isfinite(r["collapse_point"]) else f"{r['collapse_point'] * 100:.1f} %"]
+             "never" if not math.isfinite(r["collapse_point"]) else
+             f"{r['collapse_point'] * 100:.1f} %" + (" (within noise)" if within_noise(r["drop_resolved"]) else "")]
             for _, r in cp.set_index("topology").loc[figs._topologies(df)].reset_index().iterrows()]
     s.add(*table(["topology", *(f"{v * 100:g} %" for v in levels), "collapse point"], rows))
     s.add("Collapse point: the smallest level where the mean normalised performance (over the runs) falls below "
-          "50 % of the same topology's unperturbed mean, interpolated linearly between sampled levels.", "")
+          "50 % of the same topology's unperturbed mean, interpolated linearly between sampled levels. \"Within "
+          "noise\": the largest drop of the topology's curve is under three standard errors of a difference of two "
+          "level means (pooled over its runs), so min-max normalisation has stretched noise into the collapse.", "")
     if level == "loss":
         s.add("Packet loss here is re-drawn for every message (every 0.2 s), so a lossy link still delivers most "
               "ticks: it is not persistent bond percolation, and percolation thresholds do not predict it directly.",
               "")
     s.numbers["collapse_table"] = [{"topology": r["topology"], "perturbation": level,
-                                    "collapse_point": r["collapse_point"],
+                                    "collapse_point": r["collapse_point"], "drop_resolved": r["drop_resolved"],
                                     **({"theory": theory.get(r["topology"])} if theory else {})}
                                    for _, r in cp.iterrows()]
     return s

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from zenfleet.analysis.robustness import collapse_point, normalise
+from zenfleet.analysis.robustness import collapse_point, drop_against_noise, normalise, within_noise
 from zenfleet.config import ConfigError, load_config
 from zenfleet.experiments.runner import GridRunner
 from zenfleet.experiments.spec import GridConfig, SweepConfig, check_plans, expand
@@ -82,9 +82,10 @@ def empirical(df: pd.DataFrame, kind: str, metric: str, n: int) -> dict:
     df = df[df["status"] == "completed"].copy()
     df["norm"], _ = normalise(df, metric)
     curve = df.groupby(kind)["norm"].mean().sort_index()
+    raw = df.groupby(kind)[metric].mean().sort_index()
     out = {"levels": [float(v) for v in curve.index], "performance": [float(v) for v in curve.values],
-           "raw": [float(v) for v in df.groupby(kind)[metric].mean().sort_index().values],
-           "collapse_point": collapse_point(curve.index, curve.values)}
+           "raw": [float(v) for v in raw.values], "collapse_point": collapse_point(curve.index, curve.values),
+           **drop_against_noise(df, kind, metric)}
     if kind == "dropout" and "largest_component" in df:
         lcc = (df["largest_component"] / n).groupby(df[kind]).mean().sort_index()
         out["largest_component"] = [float(v) for v in lcc.values]
@@ -104,7 +105,8 @@ def comparison_rows(theory_rows: list[dict], results: dict) -> list[dict]:
                          "nonbacktracking_fc": t["nonbacktracking_fc"],
                          "finite_size_half": t[f"{field}_half"],
                          "empirical_lcc_half": e.get("lcc_half_point", math.nan),
-                         "empirical_collapse": e["collapse_point"]})
+                         "empirical_collapse": e["collapse_point"],
+                         "collapse_resolved": e.get("drop_resolved")})
     return rows
 
 
@@ -154,6 +156,12 @@ def _pct(x: float) -> str:
     return "never" if x is None or not math.isfinite(x) else f"{x * 100:.1f} %"
 
 
+def _noise_mark(row: dict) -> str:
+    if within_noise(row.get("collapse_resolved")) and math.isfinite(row["empirical_collapse"]):
+        return " (within noise)"
+    return ""
+
+
 def _markdown(theory_rows, comparison, args, figures) -> str:
     swept = [k for k, levels in (("dropout", args.dropout), ("loss", args.loss)) if levels]
     runs = (f"sweeps of {' and '.join(swept)}: {args.replicates} runs per level, each {args.seconds:g} s in "
@@ -174,12 +182,15 @@ def _markdown(theory_rows, comparison, args, figures) -> str:
               "exactly f N robots, as dropout does; bond removal drops each link independently with probability f.",
               "",
               "## Empirical collapse points", "",
+              "\"Within noise\": the sweep's largest drop of the raw metric is under three standard errors of a "
+              "difference of two level means (pooled over replicates), so the normalised curve's collapse is "
+              "the min-max scaling of noise, not a measured collapse.", "",
               "| family | N | perturbation | theory (finite-size half) | survivors' largest component < N/2 | "
               "collapse of performance |", "| --- | --- | --- | --- | --- | --- |"]
     for r in comparison:
         lines.append(f"| {r['family']} | {r['n']} | {r['perturbation']} | {_pct(r['finite_size_half'])} | "
                      f"{_pct(r['empirical_lcc_half']) if r['perturbation'] == 'dropout' else '-'} | "
-                     f"{_pct(r['empirical_collapse'])} |")
+                     f"{_pct(r['empirical_collapse'])}{_noise_mark(r)} |")
     lines += ["", *(f"![{Path(f).stem}]({Path(f).name})" for f in figures), "",
               "## Packet loss is not bond percolation", "", LOSS_NOTE, ""]
     return "\n".join(lines)

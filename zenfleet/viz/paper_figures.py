@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from zenfleet.analysis.robustness import within_noise
+
 ORDER = ("fc", "ring", "sw", "sw4", "rgg", "mh")
 COLOURS = {"fc": "#d62728", "ring": "#ff7f0e", "sw": "#2ca02c", "sw4": "#17becf", "rgg": "#9467bd", "mh": "#1f77b4"}
 
@@ -135,7 +137,7 @@ def robustness_curves(df: pd.DataFrame, level: str, path: Path, xlabel: str, val
 
 def collapse_bars(table: pd.DataFrame, path: Path) -> Path:
     """Empirical collapse points per topology and perturbation, beside theoretical thresholds where given
-    (Fig. 4c). `table`: topology, perturbation, collapse_point, and optionally theory."""
+    (Fig. 4c). `table`: topology, perturbation, collapse_point, and optionally theory and drop_resolved."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 3.4))
     tops = _topologies(table)
@@ -144,12 +146,18 @@ def collapse_bars(table: pd.DataFrame, path: Path) -> Path:
     for k, kind in enumerate(kinds):
         part = table[table["perturbation"] == kind].set_index("topology")
         values = [float(part["collapse_point"].get(t, np.nan)) * 100 for t in tops]
-        ax.bar(np.arange(len(tops)) + k * width, np.nan_to_num(values), width, label=f"{kind} (empirical)")
+        bars = ax.bar(np.arange(len(tops)) + k * width, np.nan_to_num(values), width, label=f"{kind} (empirical)")
+        if "drop_resolved" in part:  # hatched: a collapse within the replicates' noise
+            for bar, t in zip(bars, tops, strict=True):
+                if within_noise(part["drop_resolved"].get(t)):
+                    bar.set_hatch("//")
+                    bar.set_alpha(0.5)
         if "theory" in part:
             theory = [float(part["theory"].get(t, np.nan)) * 100 for t in tops]
             ax.scatter(np.arange(len(tops)) + k * width, theory, marker="_", s=300, color="k", zorder=3)
     ax.set_xticks(np.arange(len(tops)) + width * (len(kinds) - 1) / 2, [t.upper() for t in tops])
     ax.set_ylabel("collapse point (%); no bar: never collapsed")
+    ax.set_title("hatched: within noise", fontsize=8)
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
