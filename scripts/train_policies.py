@@ -6,8 +6,9 @@ checkpoint plays 5 seeds in the distributed fleet (the paper grid, `zenfleet gri
 and policies/evaluation.json holds the numbers as they come out.
 Usage: python scripts/train_policies.py [--steps 32000] [--eval-every 16000] [--only mh_h128] [--skip-fleet]
 
-`--scale` instead trains MH at every H of the scale sweep (configs/grids/scale.toml, 32-4096) with one reduced
-budget (default 8000 env steps: a PPO update at H = 4096 takes ~2 min here) into policies/scale/, then plays
+`--scale` instead trains MH at every H of the scale sweep (configs/grids/scale.toml, 32-4096) with a reduced
+budget (default 8000 env steps, half that above H = 1024: a PPO update at H = 4096 takes ~2 min here) into
+policies/scale/, then plays
 the scale grid in the in-process twin (runs/grids/scale). The large checkpoints are not committed (134 MB at
 H = 4096); the seeds make them reproducible.
 """
@@ -134,12 +135,13 @@ def scale(steps: int, runs: Path, out: Path) -> int:
     hidden = tomllib.loads(grid_file.read_text())["grid"]["hidden"]
     out.mkdir(parents=True, exist_ok=True)
     runs.mkdir(parents=True, exist_ok=True)
-    summary = {"budget": {"env_steps_per_condition": steps, "agent_steps_per_condition": steps * 10,
+    summary = {"budget": {"env_steps_per_condition": steps, "env_steps_above_h1024": steps // 2,
                           "paper_env_steps": 2_000_000, "topology": "mh"}, "conditions": {}}
     for h in hidden:
         started = time.time()
-        trained = train(f"mh_h{h}", "mh", h, steps, steps, runs, out)
-        summary["conditions"][f"mh_h{h}"] = {"hidden": h, "training": trained,
+        budget = steps if h <= 1024 else steps // 2  # an update at H = 4096 costs ~2 min here
+        trained = train(f"mh_h{h}", "mh", h, budget, budget, runs, out)
+        summary["conditions"][f"mh_h{h}"] = {"hidden": h, "env_steps": budget, "training": trained,
                                             "script_wall_s": round(time.time() - started, 1)}
         (out / "training.json").write_text(json.dumps(summary, indent=2) + "\n")
     grid_dir = REPO / "runs" / "grids" / "scale"
