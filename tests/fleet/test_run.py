@@ -50,6 +50,13 @@ def _started(run: Path) -> bool:
         return False
 
 
+def _tick(run: Path) -> int:
+    try:
+        return json.loads((run / "metrics.json").read_text()).get("tick", 0)
+    except (OSError, ValueError):
+        return 0
+
+
 class Launch:
     """`zenfleet run` in the background, in its own process group, always torn down."""
 
@@ -123,6 +130,12 @@ def test_processes_carry_their_names(tmp_path):
         launch.proc.wait(60)
 
 
+# A run that is still going when the test acts on it: random actions deliver no boxes, so the episode cannot
+# end early (the baseline delivers all four with 3 robots by ~tick 1550, ~13 s here, less than a loaded
+# machine may take to reach the kill).
+LONG_RUN = ("--seconds", "2000", "--set", "world.n_robots=3", "--set", 'policy.kind="random"')
+
+
 def _finish(launch: Launch) -> tuple[int, dict]:
     code = launch.proc.wait(90)
     return code, launch.manifest()
@@ -130,9 +143,9 @@ def _finish(launch: Launch) -> tuple[int, dict]:
 
 @pytest.mark.slow
 def test_ctrl_c_ends_the_run_cleanly_with_partial_results(tmp_path):
-    with Launch(tmp_path / "r", "--seconds", "2000", "--set", "world.n_robots=3") as launch:
+    with Launch(tmp_path / "r", *LONG_RUN) as launch:
         pids = launch.wait_started()
-        _wait_for(lambda: (launch.run / "metrics.json").exists(), 60, "partial metrics", launch.proc)
+        _wait_for(lambda: _tick(launch.run) >= 50, 60, "partial metrics", launch.proc)
         os.kill(launch.proc.pid, signal.SIGINT)
         code, manifest = _finish(launch)
     assert code == 130 and manifest["status"] == "interrupted"
@@ -143,7 +156,7 @@ def test_ctrl_c_ends_the_run_cleanly_with_partial_results(tmp_path):
 
 @pytest.mark.slow
 def test_a_crashed_robot_ends_the_run_as_failed(tmp_path):
-    with Launch(tmp_path / "r", "--seconds", "2000", "--set", "world.n_robots=3") as launch:
+    with Launch(tmp_path / "r", *LONG_RUN) as launch:
         pids = launch.wait_started()
         # kill it once ticks are being recorded, so there is a partial trajectory to keep
         _wait_for(lambda: (launch.run / "trajectory.csv").exists(), 60, "the first tick", launch.proc)
@@ -156,7 +169,7 @@ def test_a_crashed_robot_ends_the_run_as_failed(tmp_path):
 
 @pytest.mark.slow
 def test_robots_leave_within_2_s_when_the_world_disappears(tmp_path):
-    with Launch(tmp_path / "r", "--seconds", "2000", "--set", "world.n_robots=3") as launch:
+    with Launch(tmp_path / "r", *LONG_RUN) as launch:
         pids = launch.wait_started()
         killed = time.monotonic()
         os.kill(pids["world"], signal.SIGKILL)
