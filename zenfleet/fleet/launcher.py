@@ -169,6 +169,13 @@ class Launch:
         self.operator: Bus | None = None
         self.resume_at: dict[str, float] = {}  # hung robots to SIGCONT at a monotonic time
         self.hang_ticks: dict[str, int] = {}
+        self.interrupted = False
+
+    def _on_sigint(self, signum, frame) -> None:
+        # Raised wherever the main thread is; if that is inside a Zenoh callback the binding may swallow the
+        # KeyboardInterrupt, so the flag makes the watch loop raise it again at its next turn.
+        self.interrupted = True
+        raise KeyboardInterrupt
 
     def _zenoh_files(self) -> dict[str, Path]:
         run, n = self.record.run_id, self.cfg.world.n_robots
@@ -194,6 +201,7 @@ class Launch:
         cfg, n = self.cfg, self.cfg.world.n_robots
         started = time.perf_counter()
         status, error, code = "completed", None, 0
+        previous = signal.signal(signal.SIGINT, self._on_sigint)
         try:
             files = self._zenoh_files()
             config_path = str(self.run_dir / "config.toml")
@@ -228,6 +236,7 @@ class Launch:
         except ChildFailed as exc:
             status, error, code = "failed", str(exc), 1
         finally:
+            signal.signal(signal.SIGINT, previous)
             self._teardown()
             self._finish_viz()
         metrics = self._metrics()
@@ -243,6 +252,8 @@ class Launch:
         """Relay the world's progress until it exits; a crashed child ends the run."""
         world = self.children.children["world"]
         while world.proc.poll() is None:
+            if self.interrupted:
+                raise KeyboardInterrupt
             for child, line in self.children.poll_lines(0.01):  # short: fault requests are served here too
                 if child.name != "world":
                     continue
