@@ -22,10 +22,12 @@ import shutil
 import subprocess
 import sys
 import time
-import tomllib
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+from zenfleet.experiments.spec import load_grid  # noqa: E402  # the script runs from a checkout
+
 TOPOLOGIES = ("fc", "ring", "sw", "mh")
 HIDDEN = (32, 128, 512)
 FLEET_SEEDS = (2000, 2001, 2002, 2003, 2004)
@@ -63,17 +65,22 @@ def train(name: str, topology: str, hidden: int, steps: int, eval_every: int, ru
     return json.loads((run / "manifest.json").read_text())["summary"]
 
 
+def run_grid(grid_file: Path, grid_dir: Path, *extra: str) -> str:
+    """`zenfleet grid` into grid_dir (resumable), logged beside it; its JSON summary, or exit on failure."""
+    log = grid_dir.parent / f"{grid_dir.name}.log"
+    grid_dir.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "a") as f:
+        done = zenfleet("grid", str(grid_file), "--out", str(grid_dir), *extra, "--json", log=f)
+    if done.returncode != 0:
+        raise SystemExit(f"{grid_file.name} failed (see {log}):\n{done.stdout[-2000:]}")
+    return done.stdout
+
+
 def fleet_eval(grid_dir: Path, mode: str = "fleet") -> dict[str, list[dict]]:
     """Every checkpoint on seeds 2000-2004: the paper grid (configs/grids/paper.toml, resumable), whose 60 runs
     are exactly these; its day effects are the emulated lab days. `mode` twin plays the same runs in-process
     (bit-identical to the fleet for a seed, tested)."""
-    log = grid_dir.parent / f"{grid_dir.name}.log"
-    grid_dir.parent.mkdir(parents=True, exist_ok=True)
-    with open(log, "a") as f:
-        done = zenfleet("grid", "configs/grids/paper.toml", "--out", str(grid_dir), "--mode", mode, "--json",
-                        log=f)
-    if done.returncode != 0:
-        raise SystemExit(f"the paper grid failed (see {log}):\n{done.stdout[-2000:]}")
+    run_grid(REPO / "configs" / "grids" / "paper.toml", grid_dir, "--mode", mode)
     with open(grid_dir / "results.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     out: dict[str, list[dict]] = {}
@@ -132,7 +139,7 @@ def main() -> int:
 def scale(steps: int, runs: Path, out: Path) -> int:
     """MH at every H of the scale sweep with one budget, then the sweep itself in the twin."""
     grid_file = REPO / "configs" / "grids" / "scale.toml"
-    hidden = tomllib.loads(grid_file.read_text())["grid"]["hidden"]
+    hidden = load_grid(grid_file).hidden
     out.mkdir(parents=True, exist_ok=True)
     runs.mkdir(parents=True, exist_ok=True)
     summary = {"budget": {"env_steps_per_condition": steps, "env_steps_above_h1024": steps // 2,
@@ -144,12 +151,8 @@ def scale(steps: int, runs: Path, out: Path) -> int:
         summary["conditions"][f"mh_h{h}"] = {"hidden": h, "env_steps": budget, "training": trained,
                                             "script_wall_s": round(time.time() - started, 1)}
         (out / "training.json").write_text(json.dumps(summary, indent=2) + "\n")
-    grid_dir = REPO / "runs" / "grids" / "scale"
-    grid_dir.parent.mkdir(parents=True, exist_ok=True)
-    with open(grid_dir.parent / "scale.log", "a") as f:
-        done = zenfleet("grid", str(grid_file), "--out", str(grid_dir), "--json", log=f)
-    print(done.stdout)
-    return done.returncode
+    print(run_grid(grid_file, REPO / "runs" / "grids" / "scale"))
+    return 0
 
 
 if __name__ == "__main__":
