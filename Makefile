@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.zenfleet-installed
 
-.PHONY: demo test test-slow test-all bench lint clean
+.PHONY: demo test test-slow test-all bench bench-smoke lint clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -32,6 +32,10 @@ bench: $(STAMP)
 	$(BIN)/python bench/train_throughput.py
 	$(BIN)/python bench/grid.py
 	$(BIN)/python bench/scale.py
+
+# Every bench/*.py --quick, each checked for the JSON keys it declares (a few minutes; CI runs it).
+bench-smoke: $(STAMP)
+	$(BIN)/python bench/smoke.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check zenfleet tests bench

@@ -1,7 +1,8 @@
 """In-process twin speed: a 10-robot 1500-step episode with the baseline and with an H=128 network, batched
 env steps/s (B = 16, H = 128, inference included), and the baseline's delivery rate over seeds.
 
-Prints one JSON object. Usage: python bench/episode_inprocess.py [--seeds 5] [--batch-steps 60]
+Prints one JSON object (the keys in KEYS). Usage: python bench/episode_inprocess.py [--seeds 5] [--batch-steps 60]
+[--quick]
 """
 
 from __future__ import annotations
@@ -23,12 +24,21 @@ from zenfleet.policy.runtime import NumpyPolicy, sample_actions  # noqa: E402
 from zenfleet.twin.fleet_batch import FleetBatch  # noqa: E402
 from zenfleet.twin.runner import run_episode  # noqa: E402
 
+KEYS = ("machine", "episode_steps", "episode_s_baseline", "episode_s_baseline_per_seed", "episode_s_h128",
+        "episode_s_h128_sim_dt_10ms", "target_episode_s", "n_envs", "batched_env_steps_per_s",
+        "batched_env_steps_per_s_sim_dt_10ms", "target_batched_env_steps_per_s", "baseline_boxes_delivered_per_seed",
+        "baseline_seeds_delivering_at_least_one", "baseline_mean_boxes", "baseline_map_accuracy_pct",
+        "h128_world_ms_per_tick", "h128_controller_ms_per_tick", "baseline_controller_ms_per_tick")
+# --quick: short episodes and few batched steps, in seconds (bench/smoke.py runs it); delivery figures from a
+# 100-step episode say little, the timings are still per-step honest.
+QUICK = {"seeds": 2, "episode_steps": 100, "batch_steps": 5, "envs": 4}
 EPISODE_STEPS = 1500
 
 
-def episode(kind: str, seed: int, *extra: str) -> dict:
-    """One full episode; the wall time is scaled to 1500 steps if all boxes were delivered earlier."""
-    cfg = load_config(None, [f"policy.kind={kind}", f"seed={seed}", *extra])
+def episode(kind: str, seed: int, steps: int, *extra: str) -> dict:
+    """One episode of `steps`; the wall time is scaled to 1500 steps (a full episode, or one whose boxes were all
+    delivered earlier)."""
+    cfg = load_config(None, [f"policy.kind={kind}", f"seed={seed}", f"world.episode_steps={steps}", *extra])
     m = run_episode(cfg)
     return {"ticks": m["tick"], "wall_s": m["wall_time_s"], "episode_s": m["wall_time_s"] * EPISODE_STEPS / m["tick"],
             "transport": m["transport"], "map_accuracy": m["map_accuracy"], "world_ms_per_tick": m["world_ms_per_tick"],
@@ -52,21 +62,29 @@ def batched_steps_per_s(n_envs: int, hidden: int, steps: int, n_threads: int, *e
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--seeds", type=int, default=5, help="baseline episodes for the delivery rate")
+    parser.add_argument("--episode-steps", type=int, default=EPISODE_STEPS)
     parser.add_argument("--batch-steps", type=int, default=60)
+    parser.add_argument("--envs", type=int, default=16, help="fleets stepped as one batch")
+    parser.add_argument("--quick", action="store_true", help="short episodes: the same keys in seconds")
     args = parser.parse_args()
-    runs = [episode("baseline", s) for s in range(args.seeds)]
-    h128 = episode("network", 0, "policy.hidden=128")
-    h128_10ms = episode("network", 0, "policy.hidden=128", "world.sim_dt_s=0.01")
-    batched = batched_steps_per_s(16, 128, args.batch_steps, 2)
-    batched_10ms = batched_steps_per_s(16, 128, args.batch_steps, 2, "world.sim_dt_s=0.01")
+    if args.quick:  # defaults only: explicit flags still win
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
+    runs = [episode("baseline", s, args.episode_steps) for s in range(args.seeds)]
+    h128 = episode("network", 0, args.episode_steps, "policy.hidden=128")
+    h128_10ms = episode("network", 0, args.episode_steps, "policy.hidden=128", "world.sim_dt_s=0.01")
+    batched = batched_steps_per_s(args.envs, 128, args.batch_steps, 2)
+    batched_10ms = batched_steps_per_s(args.envs, 128, args.batch_steps, 2, "world.sim_dt_s=0.01")
     delivered = [r["transport"] for r in runs]
     result = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cpus",
+        "episode_steps": args.episode_steps,
         "episode_s_baseline": round(float(np.median([r["episode_s"] for r in runs])), 3),
         "episode_s_baseline_per_seed": [round(r["episode_s"], 3) for r in runs],
         "episode_s_h128": round(h128["episode_s"], 3),
         "episode_s_h128_sim_dt_10ms": round(h128_10ms["episode_s"], 3),
         "target_episode_s": 12.0,
+        "n_envs": args.envs,
         "batched_env_steps_per_s": round(batched, 1),
         "batched_env_steps_per_s_sim_dt_10ms": round(batched_10ms, 1),
         "target_batched_env_steps_per_s": 1000,

@@ -1,6 +1,6 @@
 """Fault injection costs: the fault layer per message, kill-detection latency, an episode at 30 % loss.
 
-Prints one JSON object. Usage: python bench/faults.py [--seconds 300] [--kills 20]
+Prints one JSON object (the keys in KEYS). Usage: python bench/faults.py [--seconds 300] [--kills 20] [--quick]
 """
 
 from __future__ import annotations
@@ -25,6 +25,13 @@ from zenfleet.fault_injection.links import LinkFaults
 from zenfleet.fault_injection.state import FaultState, FaultTimeline
 
 REPO = Path(__file__).resolve().parents[1]
+KEYS = ("machine", "fault_layer_ns_per_msg", "fault_layer_ns_per_msg_burst", "fault_layer_ns_per_msg_none",
+        "receive_path_ns_per_msg_with_loss", "kills", "kill_detect_ms_p50", "kill_detect_ms_p99", "kill_detect_ms_max",
+        "episode_s_loss0", "episode_s_loss30", "loss30_slowdown_ratio", "loss30_dropped_share", "loss30_ledger_ok",
+        "target_kill_detect_ms")
+# --quick: one kill and 20-tick episodes, in seconds (bench/smoke.py runs it); a revive stalls the lockstep
+# fleet for about 2 x fleet.message_timeout_s (the revived robot waits for messages sent while it was down).
+QUICK = {"seconds": 4.0, "kills": 1, "messages": 20_000}
 
 
 def layer_ns(state: FaultState, n: int = 200_000) -> float:
@@ -71,6 +78,8 @@ def kill_latencies(kills: int, tmp: Path) -> list[float]:
     events = [json.loads(line) for line in (run / "events.jsonl").read_text().splitlines()]
     sent = [e["t_mono"] for e in events if e["kind"] == "robot_kill_sent"]
     lost = [e["t_mono"] for e in events if e["kind"] == "robot_lost" and e["robot"] == 1]
+    if not sent or not lost:
+        raise SystemExit(f"faults: {len(sent)} kills sent, {len(lost)} seen by the world (events in {run})")
     return [(b - a) * 1e3 for a, b in zip(sent, lost, strict=False)]
 
 
@@ -78,7 +87,14 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--seconds", type=float, default=300.0, help="episode length for the loss comparison")
     parser.add_argument("--kills", type=int, default=20)
+    parser.add_argument("--messages", type=int, default=200_000, help="link-fault decisions timed (half as many "
+                        "through the receive path)")
+    parser.add_argument("--quick", action="store_true", help="few kills, short episodes: the same keys in seconds")
     args = parser.parse_args()
+    if args.quick:  # defaults only: explicit flags still win
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
+    n = args.messages
     bern, ge = FaultState(loss=0.3), FaultState(burst_loss=0.3, burst_length=5)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -88,10 +104,10 @@ def main() -> int:
         lossy = zenfleet("run", *common, "--out", str(tmp / "loss30"), "--set", "faults.packet_loss=0.3")
     result = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cpus",
-        "fault_layer_ns_per_msg": round(layer_ns(bern), 1),
-        "fault_layer_ns_per_msg_burst": round(layer_ns(ge), 1),
-        "fault_layer_ns_per_msg_none": round(layer_ns(FaultState()), 1),
-        "receive_path_ns_per_msg_with_loss": round(receive_path_ns(bern), 1),
+        "fault_layer_ns_per_msg": round(layer_ns(bern, n), 1),
+        "fault_layer_ns_per_msg_burst": round(layer_ns(ge, n), 1),
+        "fault_layer_ns_per_msg_none": round(layer_ns(FaultState(), n), 1),
+        "receive_path_ns_per_msg_with_loss": round(receive_path_ns(bern, n // 2), 1),
         "kills": len(latencies),
         "kill_detect_ms_p50": round(statistics.median(latencies), 3),
         "kill_detect_ms_p99": round(float(np.percentile(latencies, 99)), 3),

@@ -2,8 +2,8 @@
 
 Prints one JSON object: the fleet's episode wall time and ticks/s, launch-to-first-tick, resident memory
 per robot process, the twin's wall time for the same config and the ratio, and a real-time run at 1x with
-its missed deadlines, and the same episode over mutual TLS (--transport tls) against TCP.
-Usage: python bench/fleet_episode.py [--seconds 300] [--realtime-seconds 30]
+its missed deadlines, and the same episode over mutual TLS (--transport tls) against TCP (the keys in KEYS).
+Usage: python bench/fleet_episode.py [--seconds 300] [--realtime-seconds 30] [--quick]
 """
 
 from __future__ import annotations
@@ -21,6 +21,13 @@ from pathlib import Path
 from zenfleet.stress.scale import resources
 
 REPO = Path(__file__).resolve().parents[1]
+KEYS = ("machine", "ticks", "fleet_episode_s", "fleet_ticks_per_s", "fleet_launcher_total_s", "startup_s",
+        "inprocess_episode_s", "ratio", "same_trajectory_as_twin", "fleet_tls_episode_s", "tls_over_tcp_ratio",
+        "tls_startup_s", "same_trajectory_tls_as_tcp", "robot_rss_mb_max", "robot_peak_rss_mb_max", "robot_cpu_s_mean",
+        "world_cpu_s", "router_cpu_s", "world_ms_per_tick", "realtime_seconds", "realtime_missed_deadlines",
+        "realtime_wall_s", "targets")
+# --quick: 20-tick episodes, in seconds (bench/smoke.py runs it); startup then dominates the wall times.
+QUICK = {"seconds": 4.0, "realtime_seconds": 2.0}
 
 
 def zenfleet(*args: str) -> tuple[dict, float]:
@@ -37,7 +44,11 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=300.0)
     parser.add_argument("--realtime-seconds", type=float, default=30.0)
     parser.add_argument("--topology", default="mh")
+    parser.add_argument("--quick", action="store_true", help="short episodes: the same keys in seconds")
     args = parser.parse_args()
+    if args.quick:  # defaults only: explicit flags still win
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
     common = ["--seconds", str(args.seconds), "--topology", args.topology, "--json"]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

@@ -3,7 +3,8 @@ the paper's 60-run grid of 300 s episodes.
 
 Runs a small grid of full-length episodes (default 4 runs: ring and MH x 2 seeds, the scripted baseline or the
 shipped H = 128 checkpoints) through `zenfleet grid` with 1 and with all cores' worth of parallel runs, and the
-same grid in-process. Prints one JSON object. Usage: python bench/grid.py [--seconds 300] [--policy baseline]
+same grid in-process. Prints one JSON object (the keys in KEYS).
+Usage: python bench/grid.py [--seconds 300] [--policy baseline] [--quick]
 """
 
 from __future__ import annotations
@@ -20,6 +21,11 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_RUNS = 60
+KEYS = ("machine", "runs", "episode_s", "policy", "fleet_wall_s_jobs1", "parallel_jobs", "fleet_wall_s_parallel",
+        "parallel_speedup", "runs_per_hour", "paper_grid_projected_min", "twin_runs_per_hour",
+        "twin_paper_grid_projected_min", "targets")
+# --quick: 4 s episodes, in seconds (bench/smoke.py runs it); launch cost then dominates the runs per hour.
+QUICK = {"seconds": 4.0}
 
 
 def grid(out: Path, mode: str, jobs: int, seconds: float, policy: str) -> float:
@@ -41,7 +47,11 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=300.0, help="episode length (the paper's: 300 s)")
     parser.add_argument("--policy", default="baseline",
                         help="baseline, or a checkpoint template such as policies/{topology}_h128.npz")
+    parser.add_argument("--quick", action="store_true", help="short episodes: the same keys in seconds")
     args = parser.parse_args()
+    if args.quick:  # defaults only: explicit flags still win
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
     cores = os.cpu_count() or 1
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -54,7 +64,8 @@ def main() -> int:
         "machine": f"{platform.machine()}, {cores} cpus",
         "runs": 4, "episode_s": args.seconds, "policy": args.policy,
         "fleet_wall_s_jobs1": round(fleet_1, 1),
-        f"fleet_wall_s_jobs{cores}": round(fleet_n, 1),
+        "parallel_jobs": cores,
+        "fleet_wall_s_parallel": round(fleet_n, 1),
         "parallel_speedup": round(fleet_1 / fleet_n, 3),
         "runs_per_hour": round(runs_per_hour, 1),
         "paper_grid_projected_min": round(PAPER_RUNS / runs_per_hour * 60, 1),

@@ -1,6 +1,6 @@
 """Training speed: env and agent steps/s of PPO (rollouts of B = 16 twin fleets plus updates) at H = 128, and
-the cost of an update for H = 32 ... 4096. Prints one JSON object.
-Usage: python bench/train_throughput.py [--updates 3] [--hidden-max 4096]
+the cost of an update for H = 32 ... 4096. Prints one JSON object (the keys in KEYS).
+Usage: python bench/train_throughput.py [--updates 3] [--hidden-max 4096] [--quick]
 """
 
 from __future__ import annotations
@@ -29,9 +29,14 @@ from zenfleet.training.ppo import (  # noqa: E402
 )
 from zenfleet.training.rollout import Collector  # noqa: E402
 
+KEYS = ("machine", "torch", "n_envs", "n_robots", "env_steps_per_s_h128", "agent_steps_per_s_h128", "h128",
+        "target_env_steps_per_s_h128", "hours_for_2e6_env_steps_h128", "update_cost")
+# --quick: one small update (4 fleets x 10 steps, 2 epochs) and H = 32, 64 only, in seconds (bench/smoke.py).
+QUICK = {"updates": 1, "hidden_max": 64, "envs": 4, "rollout_steps": 10, "epochs": 2}
 
-def training_rate(hidden: int, updates: int) -> dict:
-    cfg = load_config(None, [f"policy.hidden={hidden}"])
+
+def training_rate(hidden: int, updates: int, *extra: str) -> dict:
+    cfg = load_config(None, [f"policy.hidden={hidden}", *extra])
     tc = cfg.train
     torch.set_num_threads(tc.threads)
     seed = condition_seed(tc.master_seed, cfg.topology.name, hidden)
@@ -83,11 +88,22 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--updates", type=int, default=3)
     parser.add_argument("--hidden-max", type=int, default=4096)
+    parser.add_argument("--envs", type=int, help="fleets per rollout (default: train.n_envs)")
+    parser.add_argument("--rollout-steps", type=int, help="steps per fleet between updates (default: train's)")
+    parser.add_argument("--epochs", type=int, help="epochs per update in the rate (default: train.epochs)")
+    parser.add_argument("--quick", action="store_true", help="one small update: the same keys in seconds")
     args = parser.parse_args()
-    rate = training_rate(128, args.updates)
+    if args.quick:  # defaults only: explicit flags still win
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
+    extra = [f"train.{key}={value}" for key, value in (("n_envs", args.envs), ("rollout_steps", args.rollout_steps),
+                                                       ("epochs", args.epochs)) if value is not None]
+    cfg = load_config(None, extra)
+    rate = training_rate(128, args.updates, *extra)
     result = {"machine": f"{platform.machine()}, {os.cpu_count()} cpus", "torch": torch.__version__,
-              "n_envs": 16, "n_robots": 10, "env_steps_per_s_h128": rate["env_steps_per_s"],
-              "agent_steps_per_s_h128": rate["agent_steps_per_s"], "h128": rate,
+              "n_envs": cfg.train.n_envs, "n_robots": cfg.world.n_robots,
+              "env_steps_per_s_h128": rate["env_steps_per_s"], "agent_steps_per_s_h128": rate["agent_steps_per_s"],
+              "h128": rate,
               "target_env_steps_per_s_h128": 800,
               "hours_for_2e6_env_steps_h128": round(2e6 / rate["env_steps_per_s"] / 3600, 2)}
     costs = {}

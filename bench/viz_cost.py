@@ -1,5 +1,6 @@
 """What watching costs: a fleet episode with `--viz none` against `--viz save` (default logging rates), and the
-recording's size per simulated minute. Prints one JSON object. Usage: python bench/viz_cost.py [--seconds 300]
+recording's size per simulated minute. Prints one JSON object (the keys in KEYS).
+Usage: python bench/viz_cost.py [--seconds 300] [--quick]
 """
 
 from __future__ import annotations
@@ -14,6 +15,12 @@ import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+KEYS = ("machine", "sim_seconds", "episode_s_viz_none", "episode_s_viz_save", "viz_slowdown_ratio", "rrd_mb",
+        "rrd_mb_per_sim_minute", "episode_s_viz_none_inprocess", "episode_s_viz_save_inprocess",
+        "viz_slowdown_ratio_inprocess", "rrd_mb_inprocess", "rrd_mb_per_sim_minute_inprocess",
+        "target_viz_slowdown_ratio")
+# --quick: 20-tick episodes, in seconds (bench/smoke.py runs it).
+QUICK = {"seconds": 4.0}
 
 
 def run(command: str, out: Path, seconds: float, viz: str) -> dict:
@@ -28,7 +35,11 @@ def run(command: str, out: Path, seconds: float, viz: str) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--seconds", type=float, default=300.0)
+    parser.add_argument("--quick", action="store_true", help="short episodes: the same keys in seconds")
     args = parser.parse_args()
+    if args.quick:  # defaults only: explicit flags still win
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
     result = {"machine": f"{platform.machine()}, {os.cpu_count()} cpus", "sim_seconds": args.seconds}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

@@ -1,6 +1,6 @@
 """World cost per control step (physics, LiDAR, other sensors) at N = 10 and 50, episodes/s, and box pushing.
 
-Prints one JSON object. Usage: python bench/world_step.py [--ticks 1500] [--repeats 3]
+Prints one JSON object (the keys in KEYS). Usage: python bench/world_step.py [--ticks 1500] [--repeats 3] [--quick]
 """
 
 from __future__ import annotations
@@ -18,8 +18,18 @@ import numpy as np  # noqa: E402
 
 from zenfleet.actions import Action  # noqa: E402
 from zenfleet.config import load_config  # noqa: E402
+from zenfleet.robot_agent.controllers import N_UNIFORMS, robot_rng  # noqa: E402
 from zenfleet.robot_agent.wanderer import wander_actions  # noqa: E402
 from zenfleet.world_server.world import PHASES, World  # noqa: E402
+
+KEYS = ("machine", "ticks_n10", "world_ms_per_tick_n10", "physics_ms_per_tick_n10", "lidar_ms_per_tick_n10",
+        "other_sensors_ms_per_tick_n10", "task_ms_per_tick_n10", "world_ms_per_tick_n50", "physics_ms_per_tick_n50",
+        "lidar_ms_per_tick_n50", "other_sensors_ms_per_tick_n50", "episodes_per_s_n10", "episodes_per_s_n50",
+        "world_ms_per_tick_n10_sim_dt_10ms", "target_world_ms_per_tick_n10", "lidar_methods_n10",
+        "box_push_speed_mps_one_robot", "box_push_speed_mps_two_robots")
+# --quick: the same figures from a few ticks, in seconds (bench/smoke.py runs it).
+QUICK = {"ticks": 60, "ticks_n50": 20, "repeats": 1, "lidar_rounds": 2}
+EPISODE_STEPS = 1500
 
 
 def episode_cost(n_robots: int, ticks: int, seed: int, overrides: tuple[str, ...] = ()) -> dict:
@@ -27,10 +37,11 @@ def episode_cost(n_robots: int, ticks: int, seed: int, overrides: tuple[str, ...
     cfg = load_config(None, [f"world.n_robots={n_robots}", f"world.episode_steps={ticks}", *overrides]).world
     world = World(cfg)
     frame = world.reset(seed)
-    rng = np.random.default_rng(seed)
+    # The robots' own streams, drawn as the twin's runner draws them.
+    rngs = [robot_rng(seed, i) for i in range(n_robots)]
     step_s = 0.0
     for _ in range(ticks):
-        actions = wander_actions(frame.lidar_m, rng)
+        actions = wander_actions(frame.lidar_m, np.stack([r.random(N_UNIFORMS) for r in rngs]))
         t0 = time.perf_counter()
         result = world.step(actions)
         step_s += time.perf_counter() - t0
@@ -123,10 +134,16 @@ def push_speeds(steps: int = 30) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--ticks", type=int, default=1500)
+    parser.add_argument("--ticks-n50", type=int, help="ticks at N = 50 (default: a third of --ticks, at least 300)")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--lidar-rounds", type=int, default=8)
+    parser.add_argument("--quick", action="store_true", help="a few ticks: the same keys in seconds")
     args = parser.parse_args()
+    if args.quick:  # defaults only: explicit flags still win
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
     n10 = best_of(args.repeats, episode_cost, 10, args.ticks, 1)
-    n50 = best_of(max(1, args.repeats - 1), episode_cost, 50, max(300, args.ticks // 3), 1)
+    n50 = best_of(max(1, args.repeats - 1), episode_cost, 50, args.ticks_n50 or max(300, args.ticks // 3), 1)
     n10_10ms = best_of(args.repeats, episode_cost, 10, args.ticks, 1, ("world.sim_dt_s=0.01",))
     result = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cpus, mujoco {mujoco.__version__}",
@@ -140,11 +157,11 @@ def main() -> int:
         "physics_ms_per_tick_n50": n50["physics_ms"],
         "lidar_ms_per_tick_n50": n50["lidar_ms"],
         "other_sensors_ms_per_tick_n50": n50["sensors_ms"],
-        "episodes_per_s_n10": 1e3 / (n10["world_ms"] * 1500),
-        "episodes_per_s_n50": 1e3 / (n50["world_ms"] * 1500),
+        "episodes_per_s_n10": 1e3 / (n10["world_ms"] * EPISODE_STEPS),
+        "episodes_per_s_n50": 1e3 / (n50["world_ms"] * EPISODE_STEPS),
         "world_ms_per_tick_n10_sim_dt_10ms": n10_10ms["world_ms"],
         "target_world_ms_per_tick_n10": 4.0,
-        "lidar_methods_n10": lidar_methods(),
+        "lidar_methods_n10": lidar_methods(args.lidar_rounds),
         **push_speeds(),
     }
     result = {k: round(v, 4) if isinstance(v, float) else v for k, v in result.items()}
