@@ -89,6 +89,7 @@ def fleet_metrics(cfg, *, tick: int, seed: int, topology: str, box_colours, deli
         "messages": {"sent": totals["sent"], "delivered": totals["delivered"],
                      "dropped": totals["dropped_fault"] + totals["dropped_invalid"],
                      "dropped_fault": totals["dropped_fault"], "dropped_invalid": totals["dropped_invalid"],
+                     "lost_in_flight": totals["lost_in_flight"],
                      "bytes_sent": totals["bytes_sent"], "bytes_delivered": totals["bytes_delivered"],
                      "rejected": dict(rejected)},
         "ledger_ok": ledger.check(),

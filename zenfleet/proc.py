@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ctypes
 import json
+import os
 import resource
 import socket
 import sys
@@ -50,3 +51,30 @@ def report_resources(name: str) -> None:
     line = {"process": name, "cpu_user_s": round(use.ru_utime, 3), "cpu_system_s": round(use.ru_stime, 3),
             **memory_mb()}
     print(f"RESOURCES {json.dumps(line)}", file=sys.stderr, flush=True)
+
+
+PR_SET_PDEATHSIG = 1
+SUPERVISOR_ENV = "ZENFLEET_SUPERVISOR_PID"  # set by the launcher for its children (zenfleet.fleet.children)
+
+
+def die_with_supervisor(sig: int) -> int | None:
+    """A fleet child's tie to its launcher: the kernel sends `sig` to this process when the launcher dies, by
+    any signal, SIGKILL included (PR_SET_PDEATHSIG; Linux only). Returns the launcher's pid, or None when this
+    process was not started by a launcher. A launcher already gone by the time this runs (the race
+    PR_SET_PDEATHSIG leaves open) is the same as one dying now."""
+    supervisor = os.environ.get(SUPERVISOR_ENV, "")
+    if not supervisor.isdigit():
+        return None
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != int(supervisor):
+        os.kill(os.getpid(), sig)
+    return int(supervisor)
+
+
+def supervisor_gone(supervisor: int | None) -> bool:
+    """Whether the launcher this process was started by has died (this process was re-parented)."""
+    return supervisor is not None and os.getppid() != supervisor

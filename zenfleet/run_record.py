@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from zenfleet import __version__
-from zenfleet.config import Config, config_to_dict, dumps_toml
+from zenfleet.comm.keys import check_run_id
+from zenfleet.config import Config, ConfigError, config_to_dict, dumps_toml
 
 MANIFEST = "manifest.json"
 EVENTS = "events.jsonl"
@@ -32,6 +33,23 @@ TRAJECTORY_COLUMNS = ("tick", "robot", "x_m", "y_m", "yaw_rad", "vx_mps", "vy_mp
 
 def new_run_id(command: str, seed: int) -> str:
     return f"{time.strftime('%Y%m%d-%H%M%S')}-{command}-s{seed}-{secrets.token_hex(2)}"
+
+
+def run_location(command: str, seed: int, root: str | Path = "runs", run_id: str | None = None,
+                 path: str | Path | None = None) -> tuple[str, Path]:
+    """(run id, folder) from --run-id, --out and --runs-dir, writing nothing: the id is --run-id, else the
+    last part of --out, else a new one; ConfigError naming the flag if it is not a valid run id."""
+    if run_id is not None:
+        key = "--run-id"
+    elif path is not None:
+        key, run_id = "--out", Path(path).name
+    else:
+        key, run_id = "--run-id", new_run_id(command, seed)
+    try:
+        check_run_id(run_id)
+    except ValueError as exc:
+        raise ConfigError(key, str(exc)) from None
+    return run_id, Path(path) if path is not None else Path(root) / run_id
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
@@ -112,8 +130,7 @@ class RunRecord(RunFiles):
 
     def __init__(self, command: str, cfg: Config, argv: list[str], root: str | Path = "runs",
                  run_id: str | None = None, path: str | Path | None = None, extra: dict | None = None):
-        run_id = run_id or (Path(path).name if path else new_run_id(command, cfg.seed))
-        path = Path(path) if path else Path(root) / run_id
+        run_id, path = run_location(command, cfg.seed, root, run_id, path)
         path.mkdir(parents=True, exist_ok=True)
         if any(path.iterdir()):
             raise FileExistsError(f"run folder {path} is not empty")
@@ -164,6 +181,18 @@ class RunRecord(RunFiles):
             self.finish("interrupted")
         else:
             self.finish("failed", error=f"{exc_type.__name__}: {exc}")
+
+
+def mark_manifest(path: str | Path, **fields: Any) -> None:
+    """Stamp fields into an existing run folder's manifest (a child process saying what happened when the
+    launcher that owns the manifest is gone)."""
+    manifest_path = Path(path) / MANIFEST
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except (OSError, ValueError):
+        return
+    manifest.update(fields, finished_at=_now())
+    write_json_atomic(manifest_path, manifest)
 
 
 def cpu_flags() -> list[str]:

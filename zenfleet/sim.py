@@ -9,8 +9,8 @@ from pathlib import Path
 
 from zenfleet.config import Config
 from zenfleet.config.cli import add_config_args, config_from_args, report_config_error
-from zenfleet.config.errors import ConfigError
-from zenfleet.run_record import RunRecord, interrupt_on_sigterm
+from zenfleet.config.errors import POSITIVE, ConfigError, flags_named
+from zenfleet.run_record import RunRecord, interrupt_on_sigterm, run_location
 
 POLICY_KINDS = ("baseline", "wander", "random", "network")
 
@@ -20,7 +20,7 @@ def add_episode_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--topology", help="fc | ring | sw | sw4 | mh | rgg | custom (= --set topology.name=...)")
     parser.add_argument("--hidden", type=int, help="policy width for --policy network (= --set policy.hidden=...)")
     parser.add_argument("--policy", help="baseline | wander | random | network | PATH to a checkpoint")
-    parser.add_argument("--seconds", type=float, help="episode length in simulated seconds (default 300)")
+    parser.add_argument("--seconds", type=POSITIVE.flag(), help="episode length in simulated seconds (default 300)")
     parser.add_argument("--out", metavar="DIR", help="the run folder (default: RUNS_DIR/<run id>)")
     parser.add_argument("--runs-dir", default="runs", help="where run folders go (default: ./runs)")
     parser.add_argument("--run-id", help="name of the run folder (default: timestamp-command-seed-random)")
@@ -29,30 +29,43 @@ def add_episode_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-figures", action="store_true", help="no PNG figures after the run")
 
 
-def resolve_config(args: argparse.Namespace, extra: list[str] = ()) -> Config:
-    """--set overrides, then the shorthand flags (they win), validated; ConfigError names the key."""
-    shorthand = []
+def shorthand_overrides(args: argparse.Namespace) -> list[tuple[str, str]]:
+    """(flag, dotted override) for each shorthand flag `sim` and `run` share that was given."""
+    out = []
     if args.topology:
-        shorthand.append(f'topology.name="{args.topology}"')
+        out.append(("--topology", f"topology.name={json.dumps(args.topology)}"))
     if args.hidden is not None:
-        shorthand.append(f"policy.hidden={args.hidden}")
+        out.append(("--hidden", f"policy.hidden={args.hidden}"))
     if args.policy:
         if args.policy in POLICY_KINDS:
-            shorthand.append(f'policy.kind="{args.policy}"')
+            out.append(("--policy", f'policy.kind="{args.policy}"'))
         else:
-            shorthand += ['policy.kind="network"', f"policy.path={json.dumps(args.policy)}"]
+            out += [("--policy", 'policy.kind="network"'), ("--policy", f"policy.path={json.dumps(args.policy)}")]
     if args.viz:
         mode, *rest = args.viz
-        shorthand.append(f'viz.mode="{mode}"')
+        out.append(("--viz", f"viz.mode={json.dumps(mode)}"))
         if rest:
-            shorthand.append(f"viz.url={json.dumps(rest[0])}")
+            out.append(("--viz", f"viz.url={json.dumps(rest[0])}"))
     if getattr(args, "no_figures", False):
-        shorthand.append("viz.figures=false")
-    args.overrides = [*args.overrides, *shorthand, *extra]
-    cfg = config_from_args(args)
+        out.append(("--no-figures", "viz.figures=false"))
+    return out
+
+
+def with_flags(args: argparse.Namespace, flags: list[tuple[str, str]]) -> Config:
+    """The config of --config, --set, --seed and then `flags` (they win); an error at a key a flag set names
+    the flag. The flags' overrides are appended to args.overrides."""
+    args.overrides = [*args.overrides, *(override for _, override in flags)]
+    with flags_named({override.partition("=")[0]: flag for flag, override in flags}):
+        return config_from_args(args)
+
+
+def resolve_config(args: argparse.Namespace, extra: list[tuple[str, str]] = ()) -> Config:
+    """--set overrides, then the shorthand flags (they win), validated; ConfigError names the key or flag."""
+    cfg = with_flags(args, [*shorthand_overrides(args), *extra])
     if args.seconds is not None:  # in control steps of the configured length
-        args.overrides.append(f"world.episode_steps={max(1, round(args.seconds / cfg.world.ctrl_dt_s))}")
-        cfg = config_from_args(args)
+        with flags_named({"world.episode_steps": "--seconds"}):
+            steps = cfg.world.steps_for(args.seconds)
+        cfg = with_flags(args, [("--seconds", f"world.episode_steps={steps}")])
     if cfg.policy.kind == "network" and cfg.policy.path and not Path(cfg.policy.path).is_file():
         raise ConfigError("policy.path", f"checkpoint not found: {cfg.policy.path}")
     from zenfleet.topologies import build_topology
@@ -68,15 +81,16 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         cfg = resolve_config(args)
+        run_id, run_dir = run_location("sim", cfg.seed, args.runs_dir, args.run_id, args.out)
     except ConfigError as exc:
         return report_config_error(parser.prog, exc)
     from zenfleet.twin.runner import run_episode
 
     interrupt_on_sigterm()
     try:
-        record = RunRecord("sim", cfg, ["sim", *(argv if argv is not None else sys.argv[1:])], root=args.runs_dir,
-                           run_id=args.run_id, path=args.out)
-    except FileExistsError as exc:
+        record = RunRecord("sim", cfg, ["sim", *(argv if argv is not None else sys.argv[1:])], run_id=run_id,
+                           path=run_dir)
+    except OSError as exc:  # not empty, or not writable
         print(f"{parser.prog}: {exc}", file=sys.stderr)
         return 2
     with record:

@@ -67,13 +67,13 @@ def test_golden_ring3_reviewed_by_hand():
     assert acl["enabled"] is True and acl["default_permission"] == "deny"
     assert [s["id"] for s in acl["subjects"]] == ["robot_00", "robot_01", "robot_02", "world", "operator"]
     assert rules["robot_00_put"] == {"id": "robot_00_put", "permission": "allow", "flows": ["ingress"],
-                                     "messages": ["put", "delete"],
+                                     "messages": ["put"],
                                      "key_exprs": [f"{r}/comm/0", f"{r}/robot/0/action", f"{r}/robot/0/report"]}
     readable = [f"{r}/comm/1", f"{r}/comm/2", f"{r}/control/**", f"{r}/robot/0/sensors", f"{r}/world/**"]
     assert rules["robot_00_sub"]["key_exprs"] == readable and rules["robot_00_sub"]["flows"] == ["ingress"]
     assert rules["robot_00_sub"]["messages"] == ["declare_subscriber"]
     assert rules["robot_00_recv"]["key_exprs"] == readable and rules["robot_00_recv"]["flows"] == ["egress"]
-    assert rules["robot_00_recv"]["messages"] == ["put", "delete"]
+    assert rules["robot_00_recv"]["messages"] == ["put"]
     assert rules["robot_00_subscribers"]["flows"] == ["egress"]
     assert rules["robot_00_subscribers"]["key_exprs"] == rules["robot_00_put"]["key_exprs"]
     assert rules["robot_00_token"]["key_exprs"] == [f"{r}/alive/0"]
@@ -148,7 +148,7 @@ def test_robot_put_rule_allows_only_its_own_keys(compiled):
     for i in range(len(a)):
         rules = _rules_of(acl, robot_subject(i))
         put = rules["put"]
-        assert put["flows"] == ["ingress"] and put["messages"] == ["put", "delete"]
+        assert put["flows"] == ["ingress"] and put["messages"] == ["put"]
         assert put["key_exprs"] == sorted([keys.comm(RUN, i), keys.action(RUN, i), keys.report(RUN, i)])
         # no other ingress rule of the robot lets it put anything
         others = [r for name, r in rules.items() if name != "put" and r["flows"] == ["ingress"]]
@@ -162,7 +162,7 @@ def test_robot_egress_put_is_exactly_in_neighbours_plus_own_sensors_world_contro
         expected = sorted([keys.comm(RUN, int(j)) for j in np.flatnonzero(a[i])]
                           + [keys.sensors(RUN, i), keys.world(RUN), keys.control(RUN)])
         recv = rules["recv"]
-        assert recv["flows"] == ["egress"] and recv["messages"] == ["put", "delete"]
+        assert recv["flows"] == ["egress"] and recv["messages"] == ["put"]
         assert recv["key_exprs"] == expected
         assert rules["sub"]["flows"] == ["ingress"] and rules["sub"]["key_exprs"] == expected
         egress_puts = [r for r in rules.values() if r["flows"] == ["egress"] and {"put", "delete"} & set(r["messages"])]
@@ -205,3 +205,9 @@ def test_run_id_is_checked():
 
 if __name__ == "__main__":
     write_golden()
+
+
+def test_no_rule_grants_delete():
+    """Least privilege: no process deletes keys, so no rule may allow it."""
+    acl = compile_acl(RUN, directed4())
+    assert not any("delete" in r["messages"] for r in acl["rules"])

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from zenfleet.comm.keys import check_run_id
 from zenfleet.config import ConfigError
 from zenfleet.experiments.spec import check_plans, expand, load_grid
 
@@ -41,7 +42,7 @@ def test_robustness_sweeps_have_the_paper_sizes():
     assert len(loss) == 140 and len(dropout) == 120
     assert sorted({p.sweep["loss"] for p in loss}) == [0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3]
     p = next(p for p in dropout if p.sweep["dropout"] == 0.3)
-    assert "faults.dropout=0.3" in p.overrides and p.name.endswith(f"dropout0.3_r{p.replicate}")
+    assert "faults.dropout=0.3" in p.overrides and p.name.endswith(f"dropout0p3_r{p.replicate}")
     assert next(p for p in dropout if p.sweep["dropout"] == 0.0).overrides == ("faults.dropout=0",)
 
 
@@ -58,6 +59,17 @@ def write(tmp_path, text: str) -> Path:
     ('[grid]\nseconds = "long"\n', "grid.seconds"),
     ('[[grid.sweeps]]\nkey = "faults.packet_loss"\nvalues = []\n', "grid.sweeps.0.values"),
     ('[[grid.day_effects]]\nkey = "world.seed"\nrelative = 1.5\n', "grid.day_effects.0.relative"),
+    ('[grid]\nseconds = nan\n', "grid.seconds"),
+    ('[grid]\nseconds = -1.0\n', "grid.seconds"),
+    ('[grid]\nreplicates = 1000000000000\n', "grid.replicates"),  # refused before any run is planned
+    ('[grid]\nreplicates = 1000\n[[grid.sweeps]]\nkey = "faults.packet_loss"\nvalues = [' + "0.1, " * 200 + '0.2]\n',
+     "grid.replicates"),
+    ('[grid]\nreplicates = 2\nblocks = 1000000000\n', "grid.blocks"),
+    ('[grid]\njobs = -1\n', "grid.jobs"),
+    ('[grid]\nhidden = [128, 100000]\n', "grid.hidden.1"),
+    ('[grid]\nname = "../up"\n', "grid.name"),
+    ('[grid]\npolicy = "policies/{0}.npz"\n', "grid.policy"),
+    ('[[grid.sweeps]]\nkey = "faults.packet_loss"\nvalues = [0.1]\nname = "p/l"\n', "grid.sweeps.0.name"),
 ])
 def test_bad_grid_files_name_the_key(tmp_path, text, key):
     with pytest.raises(ConfigError) as err:
@@ -70,7 +82,7 @@ def test_a_bad_run_config_fails_before_anything_runs_naming_the_key_and_the_run(
                                      'values = [0.0, 1.5]\n'))
     with pytest.raises(ConfigError) as err:
         check_plans(grid, expand(grid))
-    assert err.value.key == "faults.packet_loss" and "loss1.5" in err.value.message
+    assert err.value.key == "faults.packet_loss" and "loss1p5" in err.value.message
 
 
 def test_a_missing_checkpoint_and_an_unknown_day_effect_key_are_errors(tmp_path):
@@ -88,3 +100,17 @@ def test_integer_sweeps_stay_integers(tmp_path):
     plans = expand(grid)
     assert [p.overrides for p in plans] == [("faults.delay_ticks=0",), ("faults.delay_ticks=2",)]
     check_plans(grid, plans)
+
+
+@pytest.mark.parametrize("path", sorted(GRIDS.glob("*.toml")), ids=lambda p: p.stem)
+def test_every_shipped_grids_run_names_are_run_ids(path):
+    for plan in expand(load_grid(path, ('policy="baseline"',))):
+        check_run_id(plan.name)  # a run folder's name is its run id (and a Zenoh key chunk in the fleet)
+
+
+def test_seconds_too_long_for_the_control_step_fail_before_anything_runs(tmp_path):
+    grid = load_grid(write(tmp_path, '[grid]\npolicy = "baseline"\ntopologies = ["ring"]\nreplicates = 1\n'
+                                     'seconds = 1e300\n'))
+    with pytest.raises(ConfigError) as err:
+        check_plans(grid, expand(grid))
+    assert err.value.key == "grid.seconds" and "control steps" in err.value.message

@@ -502,7 +502,7 @@ def test_malformed_and_oversized_payloads_are_delivered_then_rejected_by_the_rec
     path = ReceivePath(MessageLedger(N), LIMITS, 0.5)
     results = []
     for m in first:
-        owner = keys.robot_of(m.key)
+        owner = keys.parse(run, m.key).robot
         assert owner == sender
         path.sent(owner, receiver, len(m.payload))
         results.append(path.arrive(owner, receiver, m.payload))
@@ -528,7 +528,7 @@ def test_malformed_and_oversized_payloads_are_delivered_then_rejected_by_the_rec
     settle([box])
     later = arrived()[len(sent):]
     assert len(later) == 2
-    out = [path.arrive(keys.robot_of(m.key), receiver, m.payload) for m in later]
+    out = [path.arrive(keys.parse(run, m.key).robot, receiver, m.payload) for m in later]
     assert sorted(o.sender for o in out if o is not None) == [1, 3]
     assert led.delivered[1, receiver] == 2 and led.delivered[3, receiver] == 1
     assert path.rejected_totals() == {"malformed": 1, "too_large": 1, "spoofed": 1}

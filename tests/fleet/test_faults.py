@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.fleet.test_run import REPO, Launch, _wait_for, zenfleet
+from tests.fleet.fleet_helpers import REPO, Launch, wait_for, zenfleet
 
 pytestmark = pytest.mark.slow
 
@@ -104,9 +104,9 @@ def test_live_faults_take_effect_by_the_next_tick(tmp_path):
         cut = fault("cut", "1-2")
         now = fault("status")
         assert cut["code"] == 0 and cut["ok"] and cut["effective_tick"] <= now["tick"], (cut, now)
-        assert fault("loss", "2")["code"] == 1  # refused: not a probability
-        assert fault("kill", "9")["code"] == 1  # refused: no such robot
-        _wait_for(lambda: json.loads((run / "metrics.json").read_text()).get("tick", 0) >= 150, 120,
+        assert fault("loss", "2")["code"] == 2  # refused before sending: not a probability
+        assert fault("kill", "9")["code"] == 2  # refused before sending: no such robot
+        wait_for(lambda: json.loads((run / "metrics.json").read_text()).get("tick", 0) >= 150, 120,
                   "ticks after the cut", launch.proc)
         assert launch.proc.wait(300) == 0
     metrics = json.loads((run / "metrics.json").read_text())

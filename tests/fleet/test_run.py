@@ -15,74 +15,7 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
-
-
-def zenfleet(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "zenfleet", *args], capture_output=True, text=True, cwd=REPO,
-                          timeout=timeout)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie (exited, not reaped) is not alive
-        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
-    except OSError:
-        return False
-
-
-def _wait_for(predicate, timeout_s: float, what: str, proc: subprocess.Popen | None = None) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"launcher exited ({proc.returncode}) while waiting for {what}")
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.05)
-
-
-def _started(run: Path) -> bool:
-    try:
-        return any(json.loads(line)["kind"] == "fleet_started" for line in (run / "events.jsonl").open())
-    except (OSError, ValueError):
-        return False
-
-
-def _tick(run: Path) -> int:
-    try:
-        return json.loads((run / "metrics.json").read_text()).get("tick", 0)
-    except (OSError, ValueError):
-        return 0
-
-
-class Launch:
-    """`zenfleet run` in the background, in its own process group, always torn down."""
-
-    def __init__(self, run: Path, *args: str):
-        self.run = run
-        self.proc = subprocess.Popen([sys.executable, "-m", "zenfleet", "run", "--out", str(run), "--quiet", *args],
-                                     cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                     start_new_session=True)
-
-    def manifest(self) -> dict:
-        return json.loads((self.run / "manifest.json").read_text())
-
-    def wait_started(self, timeout_s: float = 60) -> dict:
-        _wait_for(lambda: _started(self.run), timeout_s, "the fleet to start", self.proc)
-        return self.manifest()["processes"]
-
-    def __enter__(self) -> Launch:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-        self.proc.communicate(timeout=30)
-        for pid in self.manifest().get("processes", {}).values():
-            if _alive(pid):
-                os.killpg(pid, signal.SIGKILL)
+from tests.fleet.fleet_helpers import LONG_RUN, REPO, Launch, alive, finish, tick, wait_for, zenfleet
 
 
 def test_run_writes_the_run_folder_and_audit_trail(tmp_path):
@@ -116,7 +49,7 @@ def test_run_writes_the_run_folder_and_audit_trail(tmp_path):
     events = [json.loads(line) for line in (run / "events.jsonl").read_text().splitlines()]
     assert {"episode_started", "fleet_started", "run_finished"} <= {e["kind"] for e in events}
     assert all("tick" in e for e in events)
-    assert not any(_alive(pid) for pid in manifest["processes"].values())
+    assert not any(alive(pid) for pid in manifest["processes"].values())
 
 
 def test_processes_carry_their_names(tmp_path):
@@ -130,28 +63,17 @@ def test_processes_carry_their_names(tmp_path):
         launch.proc.wait(60)
 
 
-# A run that is still going when the test acts on it: random actions deliver no boxes, so the episode cannot
-# end early (the baseline delivers all four with 3 robots by ~tick 1550, ~13 s here, less than a loaded
-# machine may take to reach the kill).
-LONG_RUN = ("--seconds", "2000", "--set", "world.n_robots=3", "--set", 'policy.kind="random"')
-
-
-def _finish(launch: Launch) -> tuple[int, dict]:
-    code = launch.proc.wait(90)
-    return code, launch.manifest()
-
-
 @pytest.mark.slow
 def test_ctrl_c_ends_the_run_cleanly_with_partial_results(tmp_path):
     with Launch(tmp_path / "r", *LONG_RUN) as launch:
         pids = launch.wait_started()
-        _wait_for(lambda: _tick(launch.run) >= 50, 60, "partial metrics", launch.proc)
+        wait_for(lambda: tick(launch.run) >= 50, 60, "partial metrics", launch.proc)
         os.kill(launch.proc.pid, signal.SIGINT)
-        code, manifest = _finish(launch)
+        code, manifest = finish(launch)
     assert code == 130 and manifest["status"] == "interrupted"
     metrics = json.loads((launch.run / "metrics.json").read_text())
     assert metrics["tick"] >= 50
-    assert not any(_alive(pid) for pid in pids.values())
+    assert not any(alive(pid) for pid in pids.values())
 
 
 @pytest.mark.slow
@@ -159,12 +81,12 @@ def test_a_crashed_robot_ends_the_run_as_failed(tmp_path):
     with Launch(tmp_path / "r", *LONG_RUN) as launch:
         pids = launch.wait_started()
         # kill it once ticks are being recorded, so there is a partial trajectory to keep
-        _wait_for(lambda: (launch.run / "trajectory.csv").exists(), 60, "the first tick", launch.proc)
+        wait_for(lambda: (launch.run / "trajectory.csv").exists(), 60, "the first tick", launch.proc)
         os.kill(pids["robot_01"], signal.SIGKILL)
-        code, manifest = _finish(launch)
+        code, manifest = finish(launch)
     assert code != 0 and manifest["status"] == "failed" and "robot_01" in manifest["error"]
     assert (launch.run / "metrics.json").exists() and (launch.run / "trajectory.csv").exists()
-    assert not any(_alive(pid) for pid in pids.values())
+    assert not any(alive(pid) for pid in pids.values())
 
 
 @pytest.mark.slow
@@ -174,9 +96,9 @@ def test_robots_leave_within_2_s_when_the_world_disappears(tmp_path):
         killed = time.monotonic()
         os.kill(pids["world"], signal.SIGKILL)
         robots = [pids[f"robot_0{i}"] for i in range(3)]
-        _wait_for(lambda: not any(_alive(p) for p in robots), 10, "robots to exit")
+        wait_for(lambda: not any(alive(p) for p in robots), 10, "robots to exit")
         elapsed = time.monotonic() - killed
-        code, manifest = _finish(launch)
+        code, manifest = finish(launch)
     assert elapsed < 2.0, elapsed
     assert code != 0 and manifest["status"] == "failed"
     for i in range(3):
@@ -191,7 +113,7 @@ def test_realtime_mode_counts_a_late_robots_missed_deadlines(tmp_path):
         os.kill(pids["robot_02"], signal.SIGSTOP)
         time.sleep(0.6)  # the scenario: robot 2 hangs for 0.6 s (shorter than its 1 s lease)
         os.kill(pids["robot_02"], signal.SIGCONT)
-        code, manifest = _finish(launch)
+        code, manifest = finish(launch)
     assert code == 0, launch.proc.stderr
     metrics = json.loads((launch.run / "metrics.json").read_text())
     assert metrics["mode"] == "realtime" and metrics["tick"] == 60
@@ -222,8 +144,8 @@ def test_a_robot_started_by_hand_joins_the_run(tmp_path):
     """The multi-host workflow on one host: the launcher leaves robot 2 to be started elsewhere."""
     run = tmp_path / "r"
     with Launch(run, "--seconds", "6", "--set", "world.n_robots=3", "--external", "2") as launch:
-        _wait_for(lambda: (run / "zenoh" / "credentials" / "robot_02.json").exists(), 60, "credentials", launch.proc)
-        _wait_for(lambda: (run / "logs" / "world.log").exists() and "READY" in (run / "logs" / "world.log").read_text(),
+        wait_for(lambda: (run / "zenoh" / "credentials" / "robot_02.json").exists(), 60, "credentials", launch.proc)
+        wait_for(lambda: (run / "logs" / "world.log").exists() and "READY" in (run / "logs" / "world.log").read_text(),
                   60, "the world", launch.proc)
         endpoint = launch.manifest()["router_endpoint"]
         robot = subprocess.Popen(
@@ -231,7 +153,7 @@ def test_a_robot_started_by_hand_joins_the_run(tmp_path):
              "--credentials", str(run / "zenoh" / "credentials" / "robot_02.json"), "--connect", endpoint],
             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
         try:
-            code, manifest = _finish(launch)
+            code, manifest = finish(launch)
             robot.wait(30)
         finally:
             if robot.poll() is None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from tests.fleet.test_run import zenfleet
+from tests.fleet.fleet_helpers import zenfleet
 
 TINY = ["--set", "world.n_robots=3", "--set", "world.episode_steps=20", "--envs", "2", "--set",
         "train.rollout_steps=10", "--set", "train.epochs=1", "--set", "train.eval_seeds=[1]", "--set",

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.fleet.test_run import zenfleet
+from tests.fleet.fleet_helpers import zenfleet
 from zenfleet.config import load_config
 from zenfleet.policy.checkpoint import load_checkpoint
 from zenfleet.policy.network import TorchPolicy

@@ -18,7 +18,7 @@ import numpy as np
 
 from zenfleet.comm import keys
 
-PUT = ["put", "delete"]
+PUT = ["put"]  # nothing deletes: least privilege
 SUB = ["declare_subscriber"]
 TOKEN = ["liveliness_token"]
 LIVE_SUB = ["declare_liveliness_subscriber", "liveliness_query"]

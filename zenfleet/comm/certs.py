@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime
 import ipaddress
 import os
+import re
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -154,24 +155,55 @@ def common_name(cert_path: Path) -> str:
     return cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value
 
 
+_HOST = re.compile(r"[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*")
+
+
+def check_host(host: str) -> str:
+    """A name or address a certificate can be valid for (ValueError otherwise)."""
+    try:
+        ipaddress.ip_address(host)
+        return host
+    except ValueError:
+        pass
+    if len(host) > 253 or not _HOST.fullmatch(host):
+        raise ValueError(f"not a host name or IP address: {host!r}")
+    return host
+
+
 def main(argv: list[str] | None = None) -> int:
     """`zenfleet certs`: a certificate authority and certificates for a fleet, to reuse with
     `zenfleet run --transport tls --certs DIR` (e.g. a router certificate valid for the lab's host names)."""
     import argparse
 
     from zenfleet.comm.acl import subjects
+    from zenfleet.config.world import ROBOTS
 
     parser = argparse.ArgumentParser(prog="zenfleet certs", description=main.__doc__)
     parser.add_argument("--out", required=True, help="folder for ca.pem, ca.key and <subject>.pem/.key")
-    parser.add_argument("--robots", type=int, default=10, help="certificates robot_00 ... (default 10)")
+    parser.add_argument("--robots", type=ROBOTS.flag(), default=10, help="certificates robot_00 ... (default 10)")
     parser.add_argument("--router-host", action="append", default=[], metavar="HOST",
                         help="a name or address clients reach the router by (repeatable)")
     parser.add_argument("--name", default="lab", help="the authority's name")
     args = parser.parse_args(argv)
     out = Path(args.out)
-    if out.exists() and any(out.iterdir()):
-        print(f"zenfleet certs: {out} exists and is not empty", file=sys.stderr)
+    try:
+        for host in args.router_host:
+            check_host(host)
+    except ValueError as exc:
+        print(f"zenfleet certs: --router-host: {exc}", file=sys.stderr)
         return 2
-    ids = write_certificates(out, args.name, subjects(args.robots), args.router_host)
+    try:
+        _name(f"zenfleet CA {args.name}", args.name)  # the authority's common name: at most 64 characters
+    except ValueError as exc:
+        print(f"zenfleet certs: --name: {exc}", file=sys.stderr)
+        return 2
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        print(f"zenfleet certs: --out: {out} exists and is not an empty folder", file=sys.stderr)
+        return 2
+    try:
+        ids = write_certificates(out, args.name, subjects(args.robots), args.router_host)
+    except OSError as exc:  # e.g. a parent of --out is a file
+        print(f"zenfleet certs: --out: {exc}", file=sys.stderr)
+        return 2
     print(f"wrote a certificate authority and {len(ids)} certificates to {out} (keys mode 0600)")
     return 0

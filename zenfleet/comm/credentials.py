@@ -7,6 +7,7 @@ import os
 import secrets
 from pathlib import Path
 
+from zenfleet.comm import keys
 from zenfleet.comm.acl import subjects
 
 DIR = "zenoh"
@@ -83,6 +84,12 @@ def read_credentials(path: str | Path) -> dict:
     missing = (needed | {"connect", "run"}) - set(data)
     if missing:
         raise ValueError(f"credentials {path} lack {sorted(missing)}")
+    if not isinstance(data["run"], str):
+        raise ValueError(f"credentials {path}: run must be a string")
+    try:
+        keys.check_run_id(data["run"])
+    except ValueError as exc:
+        raise ValueError(f"credentials {path}: {exc}") from None
     return data
 
 

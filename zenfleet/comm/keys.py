@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from typing import NamedTuple
 
 PREFIX = "zenfleet"
 _RUN_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
@@ -54,7 +55,36 @@ def alive(run: str, who: int | str) -> str:
     return f"{run_root(run)}/alive/{who}"
 
 
-def robot_of(key: str) -> int | None:
-    """The robot id a per-robot key belongs to (comm/<id>, robot/<id>/..., alive/<id>), else None."""
-    m = re.search(r"/(?:comm|robot|alive)/(\d+)(?:/|$)", key)
-    return int(m.group(1)) if m else None
+class Key(NamedTuple):
+    """A parsed key of a run: `kind` is sensors, action, report (robot set), comm (robot set), control, world
+    (sub set: what follows control/ or world/) or alive (robot set, or `who` "world")."""
+
+    kind: str
+    robot: int | None = None
+    sub: str = ""
+
+
+_ROBOT_KINDS = ("sensors", "action", "report")
+
+
+def parse(run: str, key: str) -> Key | None:
+    """The exact parse of `key` for `run`, or None for anything that is not one of its keys. Chunk by chunk
+    after the run root, never by substring, so a run id such as `control` or `comm` cannot confuse it."""
+    root = run_root(run) + "/"
+    if not key.startswith(root):
+        return None
+    chunks = key[len(root):].split("/")
+    head, rest = chunks[0], chunks[1:]
+    if head == "robot" and len(rest) == 2 and rest[1] in _ROBOT_KINDS and _is_id(rest[0]):
+        return Key(rest[1], int(rest[0]))
+    if head == "comm" and len(rest) == 1 and _is_id(rest[0]):
+        return Key("comm", int(rest[0]))
+    if head == "alive" and len(rest) == 1 and (_is_id(rest[0]) or rest[0] == "world"):
+        return Key("alive", None if rest[0] == "world" else int(rest[0]), rest[0])
+    if head in ("control", "world") and rest and all(rest):
+        return Key(head, None, "/".join(rest))
+    return None
+
+
+def _is_id(chunk: str) -> bool:
+    return chunk.isascii() and chunk.isdigit() and len(chunk) <= 6

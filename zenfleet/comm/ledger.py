@@ -1,4 +1,4 @@
-"""The message ledger: per directed link, messages sent, delivered, dropped by fault and dropped as invalid."""
+"""The message ledger: per directed link, messages sent, delivered, dropped by fault or as invalid, or lost."""
 
 from __future__ import annotations
 
@@ -7,9 +7,10 @@ import numpy as np
 
 class MessageLedger:
     """Counts per link (sender j, receiver i) as [j, i]. Every message sent on a link ends in exactly one of
-    delivered, dropped_fault or dropped_invalid: `check()` verifies sent = delivered + dropped."""
+    delivered, dropped_fault, dropped_invalid or lost_in_flight (in transport, e.g. while the router was
+    restarted: set by `account_lost_in_flight`): `check()` verifies sent = delivered + dropped + lost."""
 
-    FIELDS = ("sent", "delivered", "dropped_fault", "dropped_invalid")
+    FIELDS = ("sent", "delivered", "dropped_fault", "dropped_invalid", "lost_in_flight")
 
     def __init__(self, n_robots: int):
         self.n = n_robots
@@ -20,8 +21,15 @@ class MessageLedger:
 
     def violations(self) -> list[tuple[int, int]]:
         """Links whose counts do not add up (empty when the ledger is consistent)."""
-        bad = self.sent != self.delivered + self.dropped_fault + self.dropped_invalid
+        bad = self.sent != self.delivered + self.dropped_fault + self.dropped_invalid + self.lost_in_flight
         return [(int(j), int(i)) for j, i in zip(*np.nonzero(bad), strict=True)]
+
+    def account_lost_in_flight(self, links: np.ndarray) -> None:
+        """On `links` (N, N bool) whose transport failed for a while (the router restarted), messages sent
+        but neither delivered nor dropped were lost in flight: count them so. A link that delivered more than
+        its sender counted stays a violation."""
+        residual = self.sent - self.delivered - self.dropped_fault - self.dropped_invalid
+        self.lost_in_flight = np.where(links & (residual > 0), residual, 0).astype(np.int64)
 
     def check(self) -> bool:
         return not self.violations()

@@ -16,7 +16,7 @@ PROTOCOL_VERSION = 1
 N_ACTIONS = 5
 # Rejection reasons (the counters' keys).
 REASONS = ("too_large", "malformed", "version", "kind", "missing_field", "unknown_field", "type", "shape",
-           "non_finite", "out_of_range", "spoofed")
+           "non_finite", "out_of_range", "spoofed", "tick_window", "queue_overflow")
 
 
 @dataclass(frozen=True)
@@ -78,6 +78,21 @@ class MessageLimits:
     n_cells: int
     n_robots: int
     n_boxes: int
+
+    @classmethod
+    def of_run(cls, cfg) -> MessageLimits:
+        """The limits of a run's config (a zenfleet.config.Config)."""
+        from zenfleet.grid import arena_grid
+
+        grid = arena_grid(cfg.world)
+        return cls(cfg.comm.budget_bytes, grid.nx * grid.ny, cfg.world.n_robots, len(cfg.world.goal_zones))
+
+    @property
+    def max_message_bytes(self) -> int:
+        """Zenoh's maximum message size for the run's router and clients: twice its largest valid message (a
+        report: maps dwarf sensors, actions and robot messages), at least 1 MiB. Anything larger is dropped at
+        the router and never reaches a process's memory."""
+        return max(1 << 20, 2 * max(report_max_bytes(self.n_robots, self.n_cells), self.max_bytes))
 
 
 def decode_robot_message(payload: bytes, owner: int, limits: MessageLimits) -> RobotMessage | Rejected:
@@ -255,9 +270,14 @@ def encode_report(r: RobotReport) -> bytes:
     )
 
 
+def report_max_bytes(n_robots: int, n_cells: int) -> int:
+    """The largest valid report: the largest message of a run (maps dwarf sensors, actions and robot messages)."""
+    return 256 + 4 * n_cells + 48 * n_robots + 64 * len(REASONS)
+
+
 def decode_report(payload: bytes, owner: int, n_robots: int, n_cells: int) -> RobotReport | Rejected:
     try:
-        d = _unpack(payload, 256 + 4 * n_cells + 48 * n_robots + 64 * len(REASONS), "report")
+        d = _unpack(payload, report_max_bytes(n_robots, n_cells), "report")
         _only_keys(d, {"v", "t", "r", "k", "m", "rc", "sn", "rj"})
         robot = _int(d, "r", 0, n_robots - 1)
         tick = _int(d, "k", 0, 2**40)

@@ -10,7 +10,7 @@ import threading
 from pathlib import Path
 
 from zenfleet.comm.zenoh_session import init_logging, open_router
-from zenfleet.proc import name_process, report_resources
+from zenfleet.proc import die_with_supervisor, name_process, report_resources
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -18,16 +18,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config", required=True, help="router config (JSON5/JSON), e.g. RUN/zenoh/router.json5")
     args = parser.parse_args(argv)
     name_process("zf-router")
+    die_with_supervisor(signal.SIGTERM)
     try:
         cfg = json.loads(Path(args.config).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        print(f"zenfleet router: cannot read {args.config}: {exc}", file=sys.stderr)
+        endpoints = cfg.get("listen", {}).get("endpoints") if isinstance(cfg, dict) else None
+        if not isinstance(cfg, dict) or cfg.get("mode") != "router" or not (
+                isinstance(endpoints, list) and endpoints and all(isinstance(e, str) for e in endpoints)):
+            raise ValueError("not a router config (mode \"router\" and listen.endpoints expected)")
+    except (OSError, ValueError) as exc:
+        print(f"zenfleet router: --config {args.config}: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     init_logging()
-    session = open_router(cfg)
+    try:
+        session = open_router(cfg)
+    except ValueError as exc:
+        print(f"zenfleet router: --config {args.config}: {exc}", file=sys.stderr)
+        return 2
     endpoint = cfg["listen"]["endpoints"][0]
     print(f"READY router {endpoint}", flush=True)
     while not stop.wait(0.2):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from zenfleet.config.errors import ConfigError
+from zenfleet.config.errors import ConfigError, flags_named
 from zenfleet.config.loader import config_to_dict, dumps_toml, load_config
 from zenfleet.config.schema import Config
 
@@ -24,7 +24,8 @@ def config_from_args(args: argparse.Namespace) -> Config:
     overrides = list(args.overrides)
     if args.seed is not None:
         overrides.append(f"seed={args.seed}")
-    return load_config(args.config, overrides)
+    with flags_named({"seed": "--seed"} if args.seed is not None else {}):
+        return load_config(args.config, overrides)
 
 
 def report_config_error(prog: str, exc: ConfigError) -> int:
@@ -43,8 +44,12 @@ def main(argv: list[str] | None = None) -> int:
         return report_config_error(parser.prog, exc)
     text = dumps_toml(config_to_dict(cfg))
     if args.out:
-        with open(args.out, "w") as fh:
-            fh.write(text)
+        try:
+            with open(args.out, "w") as fh:
+                fh.write(text)
+        except OSError as exc:
+            print(f"{parser.prog}: --out: {exc}", file=sys.stderr)
+            return 2
     else:
         sys.stdout.write(text)
     return 0

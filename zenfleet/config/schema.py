@@ -7,8 +7,14 @@ from typing import Literal
 
 # The world's tables live in their own module; the schema re-exports them (and the checks) as one namespace.
 from zenfleet.config.errors import (  # noqa: F401
+    FRACTION,
+    PROBABILITY,
+    SEED,
+    WAIT_S,
     ConfigError,
+    Range,
     require,
+    require_int,
     require_non_negative,
     require_positive,
     require_probability,
@@ -16,7 +22,12 @@ from zenfleet.config.errors import (  # noqa: F401
 from zenfleet.config.world import (  # noqa: F401
     DEFAULT_GOAL_ZONES,
     DEFAULT_OBSTACLES,
+    EPISODE_STEPS,
+    MAX_EPISODE_STEPS,
+    MAX_ROBOTS,
     PALETTE,
+    ROBOTS,
+    TICKS,
     ArenaConfig,
     BoxConfig,
     BoxDetectorConfig,
@@ -29,10 +40,13 @@ from zenfleet.config.world import (  # noqa: F401
     RobotConfig,
     WorldConfig,
     _require_inside,
+    require_number_fields,
     start_zone_capacity,
 )
 
-TOPOLOGY_NAMES = ("fc", "ring", "sw", "sw4", "mh", "rgg", "custom")
+MAX_HIDDEN = 8192  # a hidden layer of H units holds H^2 weights: 8192 is 256 MB of float32
+HIDDEN = Range(1, MAX_HIDDEN, integer=True)
+MAX_AGENT_SAMPLES = 10**7  # per PPO update: n_envs x rollout_steps x n_robots observations are held at once
 
 
 @dataclass(frozen=True)
@@ -54,12 +68,10 @@ class TopologyConfig:
     dropout_mode: Literal["preserve", "none"] = "preserve"
 
     def validate(self) -> None:
-        require(self.modules >= 1, "modules", f"must be >= 1 (got {self.modules})")
-        require(self.bridges >= 1, "bridges", f"must be >= 1 (got {self.bridges})")
-        require_positive(self.rgg_degree, "rgg_degree")
-        require(self.rgg_seed >= 0, "rgg_seed", f"must be >= 0 (got {self.rgg_seed})")
-        require_probability(self.sw_p, "sw_p")
-        require(self.sw_seed >= 0, "sw_seed", f"must be >= 0 (got {self.sw_seed})")
+        require_number_fields(self, ("modules", "bridges"), ROBOTS)
+        require_positive(self.rgg_degree, "rgg_degree", MAX_ROBOTS)
+        require_number_fields(self, ("rgg_seed", "sw_seed"), SEED)
+        PROBABILITY.check(self.sw_p, "sw_p")
         require(self.name != "custom" or bool(self.path), "path", "topology 'custom' needs an adjacency file path")
 
 
@@ -74,11 +86,12 @@ class MappingConfig:
     share_threshold: float = 0.3  # a cell is re-sent when its log-odds moved this much since last sent
 
     def validate(self) -> None:
-        require_positive(self.l_occ, "l_occ")
-        require(self.l_free < 0, "l_free", f"must be < 0 (got {self.l_free})")
+        require_positive(self.l_occ, "l_occ", 100.0)
+        Range(-100.0, 0.0, hi_open=True).check(self.l_free, "l_free")
+        require_positive(self.l_max, "l_max", 100.0)
         require(self.l_max >= max(self.l_occ, -self.l_free), "l_max", "must be at least |l_occ| and |l_free|")
-        require(0 <= self.class_threshold < self.l_max, "class_threshold", "must be in [0, l_max)")
-        require_positive(self.share_threshold, "share_threshold")
+        Range(0.0, self.l_max, hi_open=True).check(self.class_threshold, "class_threshold")
+        require_positive(self.share_threshold, "share_threshold", 100.0)
 
 
 @dataclass(frozen=True)
@@ -90,9 +103,9 @@ class CommConfig:
     neighbour_memory_ticks: int = 5  # the observation forgets a neighbour not heard from for this long
 
     def validate(self) -> None:
-        require(self.budget_bytes >= 128, "budget_bytes", f"must be >= 128 (got {self.budget_bytes})")
-        require_non_negative(self.energy_per_message_j, "energy_per_message_j")
-        require(self.neighbour_memory_ticks >= 1, "neighbour_memory_ticks", "must be >= 1")
+        require_int(self.budget_bytes, "budget_bytes", 128, 65536)
+        require_non_negative(self.energy_per_message_j, "energy_per_message_j", 1000.0)
+        require_int(self.neighbour_memory_ticks, "neighbour_memory_ticks", 1, 10_000)
 
 
 @dataclass(frozen=True)
@@ -106,7 +119,7 @@ class PolicyConfig:
     sampling: Literal["sample", "greedy"] = "sample"
 
     def validate(self) -> None:
-        require(self.hidden >= 1, "hidden", f"must be >= 1 (got {self.hidden})")
+        HIDDEN.check(self.hidden, "hidden")
 
 
 @dataclass(frozen=True)
@@ -118,8 +131,7 @@ class ScoreConfig:
     w_energy: float = 1.0
 
     def validate(self) -> None:
-        for name in ("w_trans", "w_map", "w_energy"):
-            require_non_negative(getattr(self, name), name)
+        require_number_fields(self, ("w_trans", "w_map", "w_energy"), Range(0.0, 1e6))
 
 
 @dataclass(frozen=True)
@@ -139,15 +151,10 @@ class FleetConfig:
     progress_every_ticks: int = 25
 
     def validate(self) -> None:
-        require_positive(self.rtf, "rtf")
-        for name in ("startup_timeout_s", "action_timeout_s", "message_timeout_s", "resend_s", "report_timeout_s"):
-            require_positive(getattr(self, name), name)
-        require(self.progress_every_ticks >= 1, "progress_every_ticks", "must be >= 1")
-        require(self.report_every_ticks >= 1, "report_every_ticks", "must be >= 1")
-
-
-FAULT_ACTIONS = ("loss", "burst", "delay", "cut", "heal", "partition", "silence", "unsilence", "kill", "hang",
-                 "revive")
+        Range(0.01, 100.0).check(self.rtf, "rtf")  # the world sleeps ctrl_dt_s / rtf between ticks
+        require_number_fields(self, ("startup_timeout_s", "action_timeout_s", "message_timeout_s", "resend_s",
+                                     "report_timeout_s"), WAIT_S)
+        require_number_fields(self, ("progress_every_ticks", "report_every_ticks"), EPISODE_STEPS)
 
 
 @dataclass(frozen=True)
@@ -158,7 +165,7 @@ class LinkLossConfig:
     loss: float
 
     def validate(self) -> None:
-        require_probability(self.loss, "loss")
+        PROBABILITY.check(self.loss, "loss")
 
 
 @dataclass(frozen=True)
@@ -173,7 +180,7 @@ class ScheduledFaultConfig:
     args: tuple[float, ...] = ()
 
     def validate(self) -> None:
-        require(self.tick >= 0, "tick", f"must be >= 0 (got {self.tick})")
+        TICKS.check(self.tick, "tick")  # target and args: check_faults, with the fleet's size
 
 
 @dataclass(frozen=True)
@@ -193,16 +200,17 @@ class FaultsConfig:
     schedule: tuple[ScheduledFaultConfig, ...] = ()
 
     def validate(self) -> None:
-        require_probability(self.packet_loss, "packet_loss")
-        require_probability(self.burst_loss, "burst_loss")
+        from zenfleet.fault_injection.state import BURST_LENGTH, DELAY  # the rules of live commands too
+
+        require_number_fields(self, ("packet_loss", "burst_loss"), PROBABILITY)
         require(not (self.packet_loss > 0 and self.burst_loss > 0), "burst_loss",
                 "use either packet_loss (Bernoulli) or burst_loss (Gilbert-Elliott), not both")
-        require(self.burst_length >= 1.0, "burst_length", f"must be >= 1 message (got {self.burst_length})")
-        for name in ("delay_ticks", "jitter_ticks"):
-            require(getattr(self, name) >= 0, name, "must be >= 0")
-        require_non_negative(self.delay_ms, "delay_ms")
-        require_non_negative(self.jitter_ms, "jitter_ms")
-        require(0.0 <= self.dropout < 1.0, "dropout", f"must be in [0, 1) (got {self.dropout})")
+        BURST_LENGTH.check(self.burst_length, "burst_length")
+        require_number_fields(self, ("delay_ticks", "jitter_ticks"), Range(DELAY.lo, DELAY.hi, integer=True))
+        require_number_fields(self, ("delay_ms", "jitter_ms"), DELAY)
+        FRACTION.check(self.dropout, "dropout")
+        require(len(self.links) <= MAX_ROBOTS**2, "links", "more overrides than links")
+        require(len(self.schedule) <= 10_000, "schedule", f"at most 10000 entries (got {len(self.schedule)})")
 
 
 @dataclass(frozen=True)
@@ -218,9 +226,9 @@ class VizConfig:
 
     def validate(self) -> None:
         require(self.mode != "connect" or bool(self.url), "url", "--viz connect needs a URL")
-        require(self.lidar_every_ticks >= 0, "lidar_every_ticks", "must be >= 0")
-        require(self.lidar_stride >= 1, "lidar_stride", "must be >= 1")
-        require(self.map_every_ticks >= 1, "map_every_ticks", "must be >= 1")
+        TICKS.check(self.lidar_every_ticks, "lidar_every_ticks")
+        require_int(self.lidar_stride, "lidar_stride", 1, 10_000)
+        EPISODE_STEPS.check(self.map_every_ticks, "map_every_ticks")
 
 
 @dataclass(frozen=True)
@@ -256,20 +264,25 @@ class TrainConfig:
     checkpoint_every_steps: int = 50_000
 
     def validate(self) -> None:
-        for name in ("steps", "n_envs", "threads", "rollout_steps", "epochs", "minibatch", "critic_hidden"):
-            require(getattr(self, name) >= 1, name, f"must be >= 1 (got {getattr(self, name)})")
-        for name in ("episode_steps", "eval_every_steps", "eval_episode_steps", "checkpoint_every_steps",
-                     "master_seed"):
-            require(getattr(self, name) >= 0, name, f"must be >= 0 (got {getattr(self, name)})")
-        for name in ("gamma", "gae_lambda", "warmup_frac", "adam_beta1", "adam_beta2"):
-            require(0.0 <= getattr(self, name) <= 1.0, name, f"must be in [0, 1] (got {getattr(self, name)})")
-        require(0.0 <= self.dropout_max < 1.0, "dropout_max", f"must be in [0, 1) (got {self.dropout_max})")
-        for name in ("clip", "policy_lr", "value_lr", "adam_eps", "max_grad_norm"):
-            require_positive(getattr(self, name), name)
-        for name in ("entropy_coef", "value_coef"):
-            require_non_negative(getattr(self, name), name)
-        require(len(self.eval_seeds) >= 1, "eval_seeds", "needs at least one seed")
-        require(all(s >= 0 for s in self.eval_seeds), "eval_seeds", "seeds must be >= 0")
+        require_int(self.steps, "steps", 1, 10**12)
+        require_int(self.n_envs, "n_envs", 1, 1024)
+        require_int(self.threads, "threads", 1, 256)
+        require_int(self.rollout_steps, "rollout_steps", 1, 100_000)
+        require_int(self.epochs, "epochs", 1, 1000)
+        require_int(self.minibatch, "minibatch", 1, MAX_AGENT_SAMPLES)
+        HIDDEN.check(self.critic_hidden, "critic_hidden")
+        require_number_fields(self, ("episode_steps", "eval_episode_steps"), Range(0, MAX_EPISODE_STEPS, integer=True))
+        require_number_fields(self, ("eval_every_steps", "checkpoint_every_steps"), Range(0, 10**12, integer=True))
+        SEED.check(self.master_seed, "master_seed")
+        require_number_fields(self, ("gamma", "gae_lambda", "warmup_frac", "adam_beta1", "adam_beta2"),
+                              Range(0.0, 1.0))
+        FRACTION.check(self.dropout_max, "dropout_max")
+        require_number_fields(self, ("clip", "policy_lr", "value_lr", "adam_eps"), Range(0.0, 10.0, lo_open=True))
+        require_positive(self.max_grad_norm, "max_grad_norm", 1e6)
+        require_number_fields(self, ("entropy_coef", "value_coef"), Range(0.0, 1000.0))
+        require(1 <= len(self.eval_seeds) <= 1000, "eval_seeds", f"needs 1 to 1000 seeds (got {len(self.eval_seeds)})")
+        for i, seed in enumerate(self.eval_seeds):
+            SEED.check(seed, f"eval_seeds.{i}")
 
 
 @dataclass(frozen=True)
@@ -289,7 +302,11 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
 
     def validate(self) -> None:
-        require(self.seed >= 0, "seed", f"must be >= 0 (got {self.seed})")
+        SEED.check(self.seed, "seed")
+        samples = self.train.n_envs * self.train.rollout_steps * self.world.n_robots
+        require(samples <= MAX_AGENT_SAMPLES, "train.rollout_steps",
+                f"train.n_envs x train.rollout_steps x world.n_robots = {samples} agent samples per update; at most "
+                f"{MAX_AGENT_SAMPLES:.0e}")
         from zenfleet.fault_injection.plan import check_faults  # the fault grammar lives with the faults
 
         check_faults(self.faults, self.world.n_robots)

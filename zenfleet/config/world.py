@@ -5,7 +5,28 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from zenfleet.config.errors import require, require_non_negative, require_positive, require_probability
+from zenfleet.config.errors import (
+    MAX_WAIT_S,
+    PROBABILITY,
+    ConfigError,
+    Range,
+    require,
+    require_int,
+    require_non_negative,
+    require_positive,
+)
+
+MAX_ROBOTS = 1000  # a fleet's size: the router's ACL, the certificates and the id lists all scale with it
+MAX_EPISODE_STEPS = 10_000_000  # 23 simulated days at 0.2 s: anything more is a typo
+MAX_MAP_CELLS_PER_SIDE = 1000  # every robot holds a map of (cells per side)^2 float32
+MAX_MAP_CELLS_TOTAL = 10**8  # robots x map cells: the world joins every robot's map
+ROBOTS = Range(1, MAX_ROBOTS, integer=True)
+EPISODE_STEPS = Range(1, MAX_EPISODE_STEPS, integer=True)
+TICKS = Range(0, MAX_EPISODE_STEPS, integer=True)  # a tick of an episode, or a period in ticks (0: never)
+SIZE_M = Range(0.0, 100.0, lo_open=True)  # a body's dimension
+MASS_KG = Range(0.0, 1000.0, lo_open=True)
+FRICTION = Range(0.0, 10.0)
+NOISE = Range(0.0, 100.0)  # a standard deviation, in its quantity's unit
 
 # Colour names a box / goal zone may use, with their display RGB.
 PALETTE: dict[str, tuple[float, float, float]] = {
@@ -31,8 +52,8 @@ class Rect:
     height_m: float
 
     def validate(self) -> None:
-        require_positive(self.width_m, "width_m")
-        require_positive(self.height_m, "height_m")
+        require_number_fields(self, ("x_m", "y_m"), Range())  # finite; the arena bounds them
+        require_number_fields(self, ("width_m", "height_m"), SIZE_M)
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
@@ -49,10 +70,9 @@ class ArenaConfig:
     floor_friction: float = 0.5  # sliding friction between boxes and the floor (robots do not touch it)
 
     def validate(self) -> None:
-        require_positive(self.size_m, "size_m")
-        require_positive(self.wall_thickness_m, "wall_thickness_m")
-        require_positive(self.wall_height_m, "wall_height_m")
-        require_non_negative(self.floor_friction, "floor_friction")
+        require_positive(self.size_m, "size_m", 1000.0)
+        require_number_fields(self, ("wall_thickness_m", "wall_height_m"), SIZE_M)
+        FRICTION.check(self.floor_friction, "floor_friction")
 
 
 @dataclass(frozen=True)
@@ -65,8 +85,8 @@ class ObstacleConfig:
     height_m: float = 0.5
 
     def validate(self) -> None:
-        require_positive(self.radius_m, "radius_m")
-        require_positive(self.height_m, "height_m")
+        require_number_fields(self, ("x_m", "y_m"), Range())  # finite; the arena bounds them
+        require_number_fields(self, ("radius_m", "height_m"), SIZE_M)
 
 
 @dataclass(frozen=True)
@@ -97,9 +117,9 @@ class BoxConfig:
     min_clearance_m: float = 0.3  # between boxes, and box to obstacle, at reset
 
     def validate(self) -> None:
-        require_positive(self.size_m, "size_m")
-        require_positive(self.mass_kg, "mass_kg")
-        require_non_negative(self.min_clearance_m, "min_clearance_m")
+        SIZE_M.check(self.size_m, "size_m")
+        MASS_KG.check(self.mass_kg, "mass_kg")
+        require_non_negative(self.min_clearance_m, "min_clearance_m", 100.0)
 
 
 @dataclass(frozen=True)
@@ -124,14 +144,15 @@ class RobotConfig:
     start_clearance_m: float = 0.05  # minimum gap between robots at reset
 
     def validate(self) -> None:
-        for name in (
-            "radius_m", "height_m", "mass_kg", "wheel_base_m", "forward_speed_mps", "reverse_speed_mps",
-            "turn_rate_radps", "speed_gain_n_per_mps", "force_limit_n", "lateral_gain_n_per_mps",
-            "lateral_force_limit_n", "turn_gain_nm_per_radps", "torque_limit_nm",
-        ):
-            require_positive(getattr(self, name), name)
-        require_non_negative(self.contact_friction, "contact_friction")
-        require_non_negative(self.start_clearance_m, "start_clearance_m")
+        require_number_fields(self, ("radius_m", "height_m", "wheel_base_m"), SIZE_M)
+        MASS_KG.check(self.mass_kg, "mass_kg")
+        require_number_fields(self, ("forward_speed_mps", "reverse_speed_mps", "turn_rate_radps"),
+                              Range(0.0, 100.0, lo_open=True))
+        require_number_fields(self, ("speed_gain_n_per_mps", "force_limit_n", "lateral_gain_n_per_mps",
+                                     "lateral_force_limit_n", "turn_gain_nm_per_radps", "torque_limit_nm"),
+                              Range(0.0, 1e6, lo_open=True))
+        FRICTION.check(self.contact_friction, "contact_friction")
+        require_non_negative(self.start_clearance_m, "start_clearance_m", 100.0)
 
 
 @dataclass(frozen=True)
@@ -144,12 +165,12 @@ class LidarConfig:
     height_m: float = 0.17
 
     def validate(self) -> None:
-        require(self.n_beams >= 1, "n_beams", f"must be >= 1 (got {self.n_beams})")
-        require_positive(self.max_range_m, "max_range_m")
-        require(0 <= self.min_range_m < self.max_range_m, "min_range_m", "must be in [0, max_range_m)")
-        require_non_negative(self.noise_std_m, "noise_std_m")
-        require_probability(self.dropout_prob, "dropout_prob")
-        require_positive(self.height_m, "height_m")
+        require_int(self.n_beams, "n_beams", 1, 10_000)
+        require_positive(self.max_range_m, "max_range_m", 1000.0)
+        Range(0.0, self.max_range_m, hi_open=True).check(self.min_range_m, "min_range_m")
+        NOISE.check(self.noise_std_m, "noise_std_m")
+        PROBABILITY.check(self.dropout_prob, "dropout_prob")
+        SIZE_M.check(self.height_m, "height_m")
 
 
 @dataclass(frozen=True)
@@ -161,8 +182,8 @@ class OdometryConfig:
     noise_std_m_per_sqrt_m: float = 0.005
 
     def validate(self) -> None:
-        require_non_negative(self.wheel_scale_std, "wheel_scale_std")
-        require_non_negative(self.noise_std_m_per_sqrt_m, "noise_std_m_per_sqrt_m")
+        require_non_negative(self.wheel_scale_std, "wheel_scale_std", 1.0)
+        NOISE.check(self.noise_std_m_per_sqrt_m, "noise_std_m_per_sqrt_m")
 
 
 @dataclass(frozen=True)
@@ -172,9 +193,7 @@ class ImuConfig:
     accel_noise_std_mps2: float = 0.05
 
     def validate(self) -> None:
-        require_non_negative(self.gyro_noise_std_radps, "gyro_noise_std_radps")
-        require_non_negative(self.gyro_bias_std_radps, "gyro_bias_std_radps")
-        require_non_negative(self.accel_noise_std_mps2, "accel_noise_std_mps2")
+        require_number_fields(self, ("gyro_noise_std_radps", "gyro_bias_std_radps", "accel_noise_std_mps2"), NOISE)
 
 
 @dataclass(frozen=True)
@@ -187,10 +206,9 @@ class BoxDetectorConfig:
     bearing_noise_std_rad: float = 0.01
 
     def validate(self) -> None:
-        require_positive(self.range_m, "range_m")
-        require(0 < self.fov_deg <= 360, "fov_deg", f"must be in (0, 360] (got {self.fov_deg})")
-        require_non_negative(self.range_noise_std_m, "range_noise_std_m")
-        require_non_negative(self.bearing_noise_std_rad, "bearing_noise_std_rad")
+        require_positive(self.range_m, "range_m", 1000.0)
+        require_positive(self.fov_deg, "fov_deg", 360.0)
+        require_number_fields(self, ("range_noise_std_m", "bearing_noise_std_rad"), NOISE)
 
 
 DEFAULT_OBSTACLES = (
@@ -238,20 +256,26 @@ class WorldConfig:
         return math.ceil(self.delivery_hold_s / self.ctrl_dt_s - 1e-9)
 
     def validate(self) -> None:
-        require(self.n_robots >= 1, "n_robots", f"must be >= 1 (got {self.n_robots})")
-        require_positive(self.ctrl_dt_s, "ctrl_dt_s")
-        require_positive(self.sim_dt_s, "sim_dt_s")
+        ROBOTS.check(self.n_robots, "n_robots")
+        Range(0.001, 10.0).check(self.ctrl_dt_s, "ctrl_dt_s")
+        require_positive(self.sim_dt_s, "sim_dt_s")  # at most ctrl_dt_s: the ratio below
         ratio = self.ctrl_dt_s / self.sim_dt_s
         require(
-            abs(ratio - round(ratio)) < 1e-9 and round(ratio) >= 1,
+            abs(ratio - round(ratio)) < 1e-9 and 1 <= round(ratio) <= 10_000,
             "sim_dt_s",
-            f"physics step {self.sim_dt_s} s must divide the control step ctrl_dt_s={self.ctrl_dt_s} s",
+            f"physics step {self.sim_dt_s} s must divide the control step ctrl_dt_s={self.ctrl_dt_s} s "
+            "(at most 10000 physics steps per control step)",
         )
-        require(self.episode_steps >= 1, "episode_steps", f"must be >= 1 (got {self.episode_steps})")
-        require_non_negative(self.delivery_hold_s, "delivery_hold_s")
+        EPISODE_STEPS.check(self.episode_steps, "episode_steps")
+        require_non_negative(self.delivery_hold_s, "delivery_hold_s", MAX_WAIT_S)
         require_positive(self.map_cell_m, "map_cell_m")
         half = self.arena.size_m / 2
         require(self.map_cell_m <= half, "map_cell_m", "must be smaller than the arena")
+        cells = math.ceil(self.arena.size_m / self.map_cell_m)
+        require(cells <= MAX_MAP_CELLS_PER_SIDE, "map_cell_m",
+                f"{cells} map cells across the arena; at most {MAX_MAP_CELLS_PER_SIDE}")
+        require(self.n_robots * cells**2 <= MAX_MAP_CELLS_TOTAL, "map_cell_m",
+                f"{self.n_robots} robots x {cells}^2 map cells exceed {MAX_MAP_CELLS_TOTAL:.0e}")
         _require_inside(self.start_zone, half, "start_zone")
         _require_inside(self.box_region, half, "box_region")
         for i, zone in enumerate(self.goal_zones):
@@ -276,6 +300,21 @@ class WorldConfig:
             f"({self.start_zone.width_m} x {self.start_zone.height_m} m holds at most {capacity}): "
             "enlarge world.start_zone",
         )
+        require(len(self.obstacles) <= 1000, "obstacles", f"at most 1000 (got {len(self.obstacles)})")
+
+    def steps_for(self, seconds: float) -> int:
+        """Control steps of an episode `seconds` (> 0) long: at least one, at most MAX_EPISODE_STEPS."""
+        steps = seconds / self.ctrl_dt_s
+        if not steps <= MAX_EPISODE_STEPS:  # before round(): an infinite quotient cannot be rounded
+            raise ConfigError("world.episode_steps", f"{seconds:g} s is more than {MAX_EPISODE_STEPS} control steps "
+                                                     f"of {self.ctrl_dt_s:g} s")
+        return max(1, round(steps))
+
+
+def require_number_fields(obj: object, names: tuple[str, ...], rule: Range) -> None:
+    """Each named field of `obj` obeys `rule` (the error names the field)."""
+    for name in names:
+        rule.check(getattr(obj, name), name)
 
 
 def start_zone_capacity(zone: Rect, radius_m: float, clearance_m: float) -> int:
@@ -288,7 +327,7 @@ def start_zone_capacity(zone: Rect, radius_m: float, clearance_m: float) -> int:
     n_rows = int(math.floor(usable_h / row_pitch + 1e-9)) + 1
     n_even = int(math.floor(usable_w / spacing + 1e-9)) + 1
     n_odd = int(math.floor((usable_w - spacing / 2) / spacing + 1e-9)) + 1 if usable_w >= spacing / 2 else 0
-    return sum(n_even if r % 2 == 0 else n_odd for r in range(n_rows))
+    return (n_rows + 1) // 2 * n_even + n_rows // 2 * n_odd  # even rows hold n_even, odd rows n_odd
 
 
 def _require_inside(rect: Rect, half: float, key: str) -> None:

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from zenfleet.config import ConfigError
+from zenfleet.config.errors import flags_named
 from zenfleet.experiments.runner import GridConflict, GridRunner
 from zenfleet.experiments.spec import check_plans, expand, load_grid
 
@@ -19,7 +20,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a grid key, e.g. --set replicates=2 or --set 'topologies=[\"mh\"]'")
     parser.add_argument("--mode", choices=("fleet", "twin"), help="distributed fleet (default) or in-process twin")
-    parser.add_argument("--jobs", type=int, default=0, help="runs at once (default: grid.jobs, else the cores)")
+    parser.add_argument("--jobs", type=int, help="runs at once (= --set jobs=N; default: grid.jobs, else the cores)")
     parser.add_argument("--out", metavar="DIR", help="grid folder (default: RUNS_DIR/grid-<name>); resumes there")
     parser.add_argument("--runs-dir", default="runs", help="where grid folders go (default: ./runs)")
     parser.add_argument("--only", nargs="+", metavar="GLOB",
@@ -28,9 +29,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     args = parser.parse_args(argv)
-    overrides = list(args.overrides) + ([f'mode="{args.mode}"'] if args.mode else [])
+    flags = [("--mode", f'mode="{args.mode}"')] if args.mode else []
+    flags += [("--jobs", f"jobs={args.jobs}")] if args.jobs is not None else []
+    overrides = [*args.overrides, *(override for _, override in flags)]
     try:
-        grid = load_grid(args.file, tuple(overrides))
+        with flags_named({f"grid.{o.partition('=')[0]}": flag for flag, o in flags}):
+            grid = load_grid(args.file, tuple(overrides))
         base = Path(args.file).resolve().parent
         plans = expand(grid, base)
         if args.only:
@@ -38,6 +42,9 @@ def main(argv: list[str] | None = None) -> int:
             if not plans:
                 raise ConfigError("--only", f"no run matches {' '.join(args.only)}")
         check_plans(grid, plans, base)
+        out = Path(args.out) if args.out else Path(args.runs_dir) / f"grid-{grid.name}"
+        if out.exists() and not out.is_dir():
+            raise ConfigError("--out" if args.out else "--runs-dir", f"{out} is not a folder")
     except ConfigError as exc:
         print(f"{parser.prog}: {exc}", file=sys.stderr)
         return 2
@@ -45,8 +52,7 @@ def main(argv: list[str] | None = None) -> int:
         for plan in plans:
             print(json.dumps({**plan.factors(), "overrides": list(plan.overrides)}))
         return 0
-    out = Path(args.out) if args.out else Path(args.runs_dir) / f"grid-{grid.name}"
-    runner = GridRunner(grid, plans, out, jobs=args.jobs, progress=not args.quiet)
+    runner = GridRunner(grid, plans, out, progress=not args.quiet)
     try:
         summary = runner.run()
     except GridConflict as exc:

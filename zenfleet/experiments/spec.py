@@ -3,15 +3,23 @@
 from __future__ import annotations
 
 import itertools
+import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from zenfleet.comm.keys import check_run_id
 from zenfleet.config import ConfigError, config_from_dict, load_config
-from zenfleet.config.errors import require
+from zenfleet.config.errors import FRACTION, POSITIVE, SEED, require, require_int
+from zenfleet.config.schema import HIDDEN
+from zenfleet.sim import POLICY_KINDS
 
 TOPOLOGIES = ("fc", "ring", "sw", "sw4", "mh", "rgg")
+MAX_RUNS = 100_000  # runs in one grid: every plan is held (and its config resolved) before the first starts
+MAX_JOBS = 256
+_COLUMN = re.compile(r"[A-Za-z0-9_]{1,32}")
 
 
 @dataclass(frozen=True)
@@ -28,7 +36,9 @@ class SweepConfig:
 
     def validate(self) -> None:
         require(bool(self.key), "key", "needs a dotted config key")
-        require(len(self.values) >= 1, "values", "needs at least one value")
+        require(1 <= len(self.values) <= MAX_RUNS, "values", f"needs 1 to {MAX_RUNS} values")
+        require(bool(_COLUMN.fullmatch(self.column)), "name",
+                f"the column {self.column!r} names runs too: 1-32 letters, digits or '_'")
 
 
 @dataclass(frozen=True)
@@ -41,7 +51,7 @@ class DayEffectConfig:
 
     def validate(self) -> None:
         require(bool(self.key), "key", "needs a dotted config key")
-        require(0.0 <= self.relative < 1.0, "relative", f"must be in [0, 1) (got {self.relative})")
+        FRACTION.check(self.relative, "relative")
 
 
 @dataclass(frozen=True)
@@ -65,18 +75,34 @@ class GridConfig:
     jobs: int = 0  # runs at once (0: the machine's cores)
 
     def validate(self) -> None:
+        try:
+            check_run_id(self.name)  # the grid folder is named after it
+        except ValueError as exc:
+            raise ConfigError("name", str(exc)) from None
         require(self.mode in ("fleet", "twin"), "mode", f"must be 'fleet' or 'twin' (got {self.mode!r})")
         require(len(self.topologies) >= 1, "topologies", "needs at least one topology")
         for t in self.topologies:
             require(t in TOPOLOGIES, "topologies", f"unknown topology {t!r} (known: {', '.join(TOPOLOGIES)})")
-        require(len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden), "hidden", "needs sizes >= 1")
-        require(self.replicates >= 1, "replicates", f"must be >= 1 (got {self.replicates})")
-        require(self.blocks >= 1, "blocks", f"must be >= 1 (got {self.blocks})")
-        require(self.seconds > 0, "seconds", f"must be > 0 (got {self.seconds})")
-        require(self.jobs >= 0, "jobs", f"must be >= 0 (got {self.jobs})")
-        require(self.base_seed >= 0, "base_seed", "must be >= 0")
+        require(len(self.hidden) >= 1, "hidden", "needs at least one size")
+        for i, h in enumerate(self.hidden):
+            HIDDEN.check(h, f"hidden.{i}")
+        require_int(self.replicates, "replicates", 1, MAX_RUNS)
+        SEED.check(self.base_seed, "base_seed")
+        SEED.check(self.block_seed, "block_seed")
+        POSITIVE.check(self.seconds, "seconds")  # as control steps: check_plans, with each run's ctrl_dt_s
+        require_int(self.jobs, "jobs", 0, MAX_JOBS)
         columns = [s.column for s in self.sweeps]
         require(len(set(columns)) == len(columns), "sweeps", f"two sweeps share a column name: {columns}")
+        runs = math.prod([len(self.topologies), len(self.hidden), self.replicates,
+                          *(len(s.values) for s in self.sweeps)])
+        require(runs <= MAX_RUNS, "replicates", f"the grid has {runs} runs; at most {MAX_RUNS}")
+        require_int(self.blocks, "blocks", 1, runs)  # more blocks than runs leaves some empty
+        require(len(self.day_effects) <= 100, "day_effects", "at most 100")
+        require(len(self.set) <= 1000, "set", "at most 1000 overrides")
+        try:
+            self.policy.format(topology="mh", hidden=128)
+        except (KeyError, IndexError, ValueError) as exc:
+            raise ConfigError("policy", f"a template may use only {{topology}} and {{hidden}} ({exc!r})") from None
 
 
 @dataclass(frozen=True)
@@ -135,12 +161,12 @@ def expand(grid: GridConfig, base_dir: Path = Path(".")) -> list[RunPlan]:
         *values, replicate = rest
         sweep = {s.column: v for s, v in zip(grid.sweeps, values, strict=True)}
         policy = grid.policy.format(topology=topology, hidden=hidden)
-        if policy not in ("baseline", "wander", "random", "network"):
+        if policy not in POLICY_KINDS:
             policy = resolve_path(base_dir, policy)
         block = int(block_of[index])
         overrides = (*grid.set, *(f"{s.key}={_number(v)}" for s, v in zip(grid.sweeps, values, strict=True)),
                      *day[block])
-        name = "_".join([topology, f"h{hidden}", *(f"{c}{v:g}" for c, v in sweep.items()), f"r{replicate}"])
+        name = "_".join([topology, f"h{hidden}", *(f"{c}{_token(v)}" for c, v in sweep.items()), f"r{replicate}"])
         plans.append(RunPlan(name, topology, hidden, replicate, grid.base_seed + replicate, block, sweep, policy,
                              overrides))
     return plans
@@ -151,13 +177,18 @@ def check_plans(grid: GridConfig, plans: list[RunPlan], base_dir: Path = Path(".
     base = resolve_path(base_dir, grid.config) or None
     for plan in plans:
         try:
+            check_run_id(plan.name)  # the run's folder, and its run id
+        except ValueError as exc:
+            raise ConfigError("grid.sweeps", f"{exc}: shorten the sweep names (run {plan.name})") from None
+        try:
             cfg = load_config(base, [*plan.overrides, f'topology.name="{plan.topology}"',
                                      f"policy.hidden={plan.hidden}"])
+            cfg.world.steps_for(grid.seconds)  # ConfigError at world.episode_steps if too many steps
         except ConfigError as exc:
-            raise ConfigError(exc.key, f"{exc.message} (run {plan.name})") from None
-        if plan.policy not in ("baseline", "wander", "random", "network") and not Path(plan.policy).is_file():
+            key = "grid.seconds" if exc.key == "world.episode_steps" else exc.key
+            raise ConfigError(key, f"{exc.message} (run {plan.name})") from None
+        if plan.policy not in POLICY_KINDS and not Path(plan.policy).is_file():
             raise ConfigError("grid.policy", f"checkpoint not found: {plan.policy} (run {plan.name})")
-        del cfg
 
 
 def _day_overrides(grid: GridConfig) -> list[tuple[str, ...]]:
@@ -175,6 +206,11 @@ def _day_overrides(grid: GridConfig) -> list[tuple[str, ...]]:
             row.append(f"{effect.key}={float(value * (1.0 + effect.relative * factors[b, k]))!r}")
         out.append(tuple(row))
     return out
+
+
+def _token(value: float) -> str:
+    """A sweep value in a run name, which is a run id: '.' becomes 'p' (0.1 -> 0p1), no '+' (1e+06 -> 1e06)."""
+    return f"{value:g}".replace(".", "p").replace("+", "")
 
 
 def _number(value: float) -> str:

@@ -78,9 +78,11 @@ def scheduled_link_changes(faults) -> list[dict]:
 
 
 def _target_args(msg: ControlMessage) -> tuple[str, tuple[float, ...]]:
+    """A live command's target and numbers, as sent over the wire (by anyone who holds the operator's key)."""
+    unknown = sorted(set(msg.args) - {"target", "args"})
     target = msg.args.get("target", "")
     args = msg.args.get("args", [])
-    if not isinstance(target, str) or not isinstance(args, list) or not all(
+    if unknown or not isinstance(target, str) or not isinstance(args, list) or not all(
             isinstance(a, int | float) and not isinstance(a, bool) for a in args):
-        raise FaultError("a fault command has a string target and a list of numbers as args")
+        raise FaultError("a fault command has only a string target and a list of numbers as args")
     return target, tuple(float(a) for a in args)

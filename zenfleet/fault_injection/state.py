@@ -10,9 +10,20 @@ import bisect
 import re
 from dataclasses import dataclass, field, replace
 
+from zenfleet.config.errors import PROBABILITY, WAIT_S, Range
+from zenfleet.topologies.ids import RobotIdError, parse_id, parse_ids
+
 LINK_ACTIONS = ("loss", "burst", "delay", "cut", "heal", "partition", "silence", "unsilence")
 ROBOT_ACTIONS = ("kill", "hang", "revive")
 ACTIONS = LINK_ACTIONS + ROBOT_ACTIONS
+# Each action's target ("": none; a trailing "?": optional) and how many numbers it takes (fewest, most).
+GRAMMAR: dict[str, tuple[str, int, int]] = {
+    "loss": ("link?", 1, 1), "burst": ("", 1, 2), "delay": ("", 1, 2), "cut": ("link", 0, 0),
+    "heal": ("link?", 0, 0), "partition": ("groups", 0, 0), "silence": ("robot", 0, 0),
+    "unsilence": ("robot", 0, 0), "kill": ("robot", 0, 0), "hang": ("robot", 0, 1), "revive": ("robot", 0, 0),
+}
+BURST_LENGTH = Range(1.0, 1e6, what="a burst length in messages")
+DELAY = Range(0.0, 10_000.0, what="a delay in ticks (lockstep) or ms (real time)")
 
 
 class FaultError(ValueError):
@@ -60,14 +71,15 @@ class FaultState:
 
 
 def parse_robot(target: str, n: int) -> int:
-    if not target.strip().isdigit() or not 0 <= int(target) < n:
-        raise FaultError(f"not a robot of this fleet (0..{n - 1}): {target!r}")
-    return int(target)
+    try:
+        return parse_id(target, n)
+    except RobotIdError as exc:
+        raise FaultError(str(exc)) from None
 
 
 def parse_links(target: str, n: int) -> list[tuple[int, int]]:
     """'3-8' (both directions) or '3>8' (3 to 8 only) -> directed (sender, receiver) links."""
-    m = re.fullmatch(r"\s*(\d+)\s*([->])\s*(\d+)\s*", target or "")
+    m = re.fullmatch(r"\s*([0-9]+)\s*([->])\s*([0-9]+)\s*", target or "")
     if not m:
         raise FaultError(f"a link is 'A-B' (both ways) or 'A>B' (A to B), got {target!r}")
     a, b = parse_robot(m.group(1), n), parse_robot(m.group(3), n)
@@ -80,17 +92,10 @@ def parse_groups(target: str, n: int) -> tuple[tuple[int, ...], ...]:
     """'0-4/5-9' or '0,1,2/3-9' -> disjoint groups of robot ids."""
     groups = []
     for part in (target or "").split("/"):
-        members: set[int] = set()
-        for item in filter(None, (x.strip() for x in part.split(","))):
-            lo, _, hi = item.partition("-")
-            if not lo.isdigit() or (hi and not hi.isdigit()):
-                raise FaultError(f"a partition is groups of ids like '0-4/5-9', got {target!r}")
-            members.update(range(int(lo), int(hi or lo) + 1))
-        if not members:
-            raise FaultError(f"empty group in partition {target!r}")
-        if max(members) >= n:
-            raise FaultError(f"partition {target!r} names robots outside 0..{n - 1}")
-        groups.append(tuple(sorted(members)))
+        try:
+            groups.append(tuple(parse_ids(part, n, allow_empty=False)))
+        except RobotIdError as exc:
+            raise FaultError(f"partition {target!r} (groups of ids like '0-4/5-9'): {exc}") from None
     if len(groups) < 2:
         raise FaultError(f"a partition needs at least two groups, got {target!r}")
     flat = [r for g in groups for r in g]
@@ -99,31 +104,46 @@ def parse_groups(target: str, n: int) -> tuple[tuple[int, ...], ...]:
     return tuple(groups)
 
 
-def _probability(args: tuple[float, ...], k: int, what: str) -> float:
-    if len(args) <= k or not 0.0 <= float(args[k]) <= 1.0:
-        raise FaultError(f"{what} needs a probability in [0, 1]")
+def _number(args: tuple[float, ...], k: int, rule: Range, what: str, default: float = 0.0) -> float:
+    if len(args) <= k:
+        return default
+    problem = rule.problem(args[k])
+    if problem is not None:
+        raise FaultError(f"{what}: {problem}")
     return float(args[k])
 
 
+def check_shape(action: str, target: str, args: tuple[float, ...]) -> None:
+    """The action is known, has a target if it needs one (none if it takes none) and as many numbers as it takes."""
+    if action not in GRAMMAR:
+        raise FaultError(f"unknown fault action {action!r} (known: {', '.join(ACTIONS)})")
+    kind, lo, hi = GRAMMAR[action]
+    if kind and not kind.endswith("?") and not target:
+        raise FaultError(f"{action} needs a target ({kind})")
+    if not kind and target:
+        raise FaultError(f"{action} takes no target (got {target!r})")
+    if not lo <= len(args) <= hi:
+        raise FaultError(f"{action} takes {lo}..{hi} numbers, got {len(args)}")
+
+
 def apply(state: FaultState, action: str, target: str, args: tuple[float, ...], n: int) -> FaultState:
-    """The state after one link-level command (robot-level ones do not change it)."""
+    """The state after one command (robot-level ones do not change it, but are checked just the same): the one
+    check of a fault command, scheduled or live, of its target against the fleet of n and of its numbers."""
+    check_shape(action, target, args)
     if action == "loss":
-        p = _probability(args, 0, "loss")
+        p = _number(args, 0, PROBABILITY, "loss")
         if target:
             links = parse_links(target, n)
             rest = tuple(x for x in state.link_loss if (x[0], x[1]) not in links)
             return replace(state, link_loss=rest + tuple((j, i, p) for j, i in links))
         return replace(state, loss=p, burst_loss=0.0)
     if action == "burst":
-        mean = _probability(args, 0, "burst")
-        length = float(args[1]) if len(args) > 1 else 1.0
-        if length < 1.0:
-            raise FaultError("burst length is at least 1 message")
+        mean = _number(args, 0, PROBABILITY, "burst mean loss")
+        length = _number(args, 1, BURST_LENGTH, "burst length", default=1.0)
         return replace(state, burst_loss=mean, burst_length=length, loss=0.0)
     if action == "delay":
-        if not args or args[0] < 0 or (len(args) > 1 and args[1] < 0):
-            raise FaultError("delay needs a non-negative amount (and optionally a jitter)")
-        return replace(state, delay=int(round(args[0])), jitter=int(round(args[1])) if len(args) > 1 else 0)
+        delay, jitter = _number(args, 0, DELAY, "delay"), _number(args, 1, DELAY, "delay jitter")
+        return replace(state, delay=int(round(delay)), jitter=int(round(jitter)))
     if action == "cut":
         return replace(state, cuts=state.cuts | frozenset(parse_links(target, n)))
     if action == "heal":
@@ -136,10 +156,9 @@ def apply(state: FaultState, action: str, target: str, args: tuple[float, ...], 
         return replace(state, silenced=state.silenced | {parse_robot(target, n)})
     if action == "unsilence":
         return replace(state, silenced=state.silenced - {parse_robot(target, n)})
-    if action in ROBOT_ACTIONS:
-        parse_robot(target, n)
-        return state
-    raise FaultError(f"unknown fault action {action!r} (known: {', '.join(ACTIONS)})")
+    parse_robot(target, n)  # kill, hang, revive
+    _number(args, 0, WAIT_S, "hang seconds")
+    return state
 
 
 @dataclass

@@ -11,6 +11,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from zenfleet.proc import SUPERVISOR_ENV
+
 CHILD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
 
 
@@ -49,8 +51,11 @@ class Children:
                 pass
         log_path = self.log_dir / f"{name}.log"
         log = open(log_path, "ab")  # noqa: SIM115  # the child owns it from here
+        # SUPERVISOR_ENV: the child ties its life to this process (zenfleet.proc.die_with_supervisor), so that
+        # no child outlives a launcher killed by any signal.
+        env = os.environ | CHILD_ENV | {SUPERVISOR_ENV: str(os.getpid())}
         proc = subprocess.Popen([sys.executable, "-m", "zenfleet", *args], stdout=subprocess.PIPE, stderr=log,
-                                stdin=subprocess.DEVNULL, env=os.environ | CHILD_ENV, start_new_session=True)
+                                stdin=subprocess.DEVNULL, env=env, start_new_session=True)
         log.close()
         os.set_blocking(proc.stdout.fileno(), False)
         child = Child(name, proc, log_path)
@@ -96,11 +101,9 @@ class Children:
                 raise ChildFailed(f"{late} not ready within {timeout_s} s")
             self.poll_lines(0.05)
 
-    def crashed(self) -> list[Child]:
-        """Children that died unexpectedly: a non-zero exit (killed, failed) not caused by us. Exit 0 is a
-        process ending on its own terms (a robot leaves when the world says the run is done)."""
-        return [c for c in self.children.values()
-                if not c.expected_exit and c.proc.poll() is not None and c.proc.returncode != 0]
+    def exited(self) -> list[Child]:
+        """Children that have exited, for any reason (exit 0 included), and that we did not stop or kill."""
+        return [c for c in self.children.values() if not c.expected_exit and c.proc.poll() is not None]
 
     def signal(self, name: str, sig: int) -> None:
         """Send `sig` to a child's process group (fault injection: SIGKILL, SIGSTOP, SIGCONT)."""
@@ -142,6 +145,21 @@ def _signal_group(proc: subprocess.Popen, sig: int) -> None:
         os.killpg(proc.pid, sig)
     except (ProcessLookupError, PermissionError):
         pass
+
+
+def exit_status(returncode: int) -> dict:
+    """How a process ended, for events.jsonl: {"exit_code": N} or {"signal": "SIGKILL"}."""
+    if returncode < 0:
+        try:
+            return {"signal": signal.Signals(-returncode).name}
+        except ValueError:
+            return {"signal": str(-returncode)}
+    return {"exit_code": returncode}
+
+
+def describe_exit(returncode: int) -> str:
+    status = exit_status(returncode)
+    return f"killed by {status['signal']}" if "signal" in status else f"exit {status['exit_code']}"
 
 
 class ChildFailed(RuntimeError):

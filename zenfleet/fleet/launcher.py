@@ -9,7 +9,8 @@ process group is stopped, the manifest says why."""
 from __future__ import annotations
 
 import argparse
-import json
+import dataclasses
+import re
 import sys
 from pathlib import Path
 
@@ -18,9 +19,12 @@ from zenfleet.config.cli import add_config_args, report_config_error
 from zenfleet.config.errors import ConfigError
 from zenfleet.fleet.supervisor import FleetSupervisor
 from zenfleet.proc import free_port
-from zenfleet.run_record import RunRecord, cpu_flags, interrupt_on_sigterm, new_run_id
+from zenfleet.run_record import RunRecord, cpu_flags, interrupt_on_sigterm, run_location
 from zenfleet.sim import add_episode_args, resolve_config
 from zenfleet.topologies import build_topology
+from zenfleet.topologies.ids import RobotIdError, parse_ids
+
+_ENDPOINT = re.compile(r"(tcp|tls)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):([0-9]{1,5})")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -51,6 +55,10 @@ def build_parser() -> argparse.ArgumentParser:
 def transport_of(args: argparse.Namespace) -> tuple[str, str]:
     """(transport, endpoint) from --transport and --listen; ConfigError when they disagree."""
     scheme = args.listen.split("/", 1)[0] if args.listen else None
+    if args.listen is not None:
+        m = _ENDPOINT.fullmatch(args.listen)
+        if not m or not 1 <= int(m.group(3)) <= 65535:
+            raise ConfigError("--listen", f"not an endpoint like tcp/0.0.0.0:7447 or tls/[::]:7447: {args.listen!r}")
     transport = args.transport or (scheme if scheme == "tls" else "tcp")
     if scheme is not None and scheme != transport:
         raise ConfigError("--listen", f"endpoint {args.listen!r} does not use --transport {transport}")
@@ -65,55 +73,54 @@ def router_hosts(endpoint: str, extra: list[str]) -> tuple[str, ...]:
     return tuple(dict.fromkeys([*([host] if host not in ("0.0.0.0", "::") else []), *extra]))
 
 
-def parse_ids(text: str, n: int) -> list[int]:
-    """'5-9' or '3,7' or '' -> robot ids; ConfigError (naming --external) for ids outside 0..n-1."""
-    ids: set[int] = set()
-    for part in filter(None, (p.strip() for p in text.split(","))):
-        lo, _, hi = part.partition("-")
-        if not lo.isdigit() or (hi and not hi.isdigit()):
-            raise ConfigError("--external", f"not a robot id or range: {part!r}")
-        ids.update(range(int(lo), int(hi or lo) + 1))
-    bad = sorted(i for i in ids if i >= n)
-    if bad:
-        raise ConfigError("--external", f"robots {bad} are not in this fleet of {n}")
-    return sorted(ids)
+def external_ids(text: str, n: int) -> list[int]:
+    """--external's robot ids (ConfigError naming --external)."""
+    try:
+        return parse_ids(text, n)
+    except RobotIdError as exc:
+        raise ConfigError("--external", str(exc)) from None
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    extra = [f'fleet.mode="{args.mode}"'] if args.mode else []
-    extra += [f"fleet.rtf={args.rtf}"] if args.rtf is not None else []
-    extra += [f'fleet.backend="{args.backend}"'] if args.backend else []
+    extra = [("--mode", f'fleet.mode="{args.mode}"')] if args.mode else []
+    extra += [("--rtf", f"fleet.rtf={args.rtf!r}")] if args.rtf is not None else []
+    extra += [("--backend", f'fleet.backend="{args.backend}"')] if args.backend else []
     try:
         cfg = resolve_config(args, extra)
+        run_id, run_dir = run_location("run", cfg.seed, args.runs_dir, args.run_id, args.out)
         topology = build_topology(cfg.topology, cfg.world.n_robots)
-        external = parse_ids(args.external, cfg.world.n_robots)
+        external = external_ids(args.external, cfg.world.n_robots)
         transport, endpoint = transport_of(args)
+        if transport == "tls":
+            from zenfleet.comm.certs import check_host
+
+            for host in args.tls_host:
+                try:
+                    check_host(host)
+                except ValueError as exc:
+                    raise ConfigError("--tls-host", str(exc)) from None
         if args.certs:
             from zenfleet.comm.acl import subjects
             from zenfleet.comm.certs import ROUTER, check_certificates
 
-            check_certificates(Path(args.certs), [*subjects(cfg.world.n_robots), ROUTER])
+            try:
+                check_certificates(Path(args.certs), [*subjects(cfg.world.n_robots), ROUTER])
+            except (OSError, ValueError) as exc:
+                raise ConfigError("--certs", str(exc)) from None
     except ConfigError as exc:
         return report_config_error(parser.prog, exc)
-    except ValueError as exc:  # unusable --certs
-        print(f"{parser.prog}: {exc}", file=sys.stderr)
-        return 2
-    run_id = args.run_id or (Path(args.out).name if args.out else new_run_id("run", cfg.seed))
-    run_dir = Path(args.out) if args.out else Path(args.runs_dir) / run_id
     fresh_policy = cfg.policy.kind == "network" and not cfg.policy.path
     if fresh_policy:  # robots load weights with numpy: write the fresh ones as a checkpoint first
-        from zenfleet.config import load_config
-
         policy_path = (run_dir / "policy" / "init.npz").resolve()
-        cfg = load_config(args.config, [*args.overrides, *extra, f"policy.path={json.dumps(str(policy_path))}"])
+        cfg = dataclasses.replace(cfg, policy=dataclasses.replace(cfg.policy, path=str(policy_path)))
     interrupt_on_sigterm()
     try:
         record = RunRecord("run", cfg, ["run", *(argv if argv is not None else sys.argv[1:])], path=run_dir,
                            run_id=run_id, extra={"router_endpoint": endpoint, "transport": transport,
                                                  "mode": cfg.fleet.mode, "cpu_flags": cpu_flags()})
-    except FileExistsError as exc:
+    except OSError as exc:  # not empty, or not writable
         print(f"{parser.prog}: {exc}", file=sys.stderr)
         return 2
     if fresh_policy:
@@ -131,7 +138,6 @@ def _write_fresh_policy(cfg: Config, path: Path) -> None:
     save_checkpoint(path, torch_weights(init_policy(cfg.policy.hidden, cfg.seed)),
                     PolicyMeta(hidden=cfg.policy.hidden, topology=cfg.topology.name, training_seed=-1,
                                extra={"untrained": True, "init_seed": cfg.seed}))
-
 
 
 if __name__ == "__main__":

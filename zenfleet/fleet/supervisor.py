@@ -13,13 +13,16 @@ import numpy as np
 from zenfleet.comm import keys
 from zenfleet.comm.acl import compile_acl, robot_subject
 from zenfleet.comm.credentials import pems, read_credentials, write_router_config, write_run_credentials
+from zenfleet.comm.messages import MessageLimits
 from zenfleet.comm.zenoh_session import Bus, client_config_for, router_config
 from zenfleet.config import Config
 from zenfleet.fault_injection.plan import dropped_robots
-from zenfleet.fleet.children import ChildFailed, Children
+from zenfleet.fleet.children import ChildFailed, Children, describe_exit, exit_status
 from zenfleet.run_record import METRICS, RunRecord
 from zenfleet.sim import print_summary
 from zenfleet.viz.session import VizPlan
+
+ROUTER_RESTART_LIMIT = 3  # per run: a router that keeps dying is a failed run
 
 
 def local_endpoint(endpoint: str) -> str:
@@ -49,10 +52,19 @@ class FleetSupervisor:
         self.resume_at: dict[str, float] = {}  # hung robots to SIGCONT at a monotonic time
         self.hang_ticks: dict[str, int] = {}
         self.interrupted = False
+        self.world_ended = False  # the world's ENDED line: its last tick is done
+        self.router_args: list[str] = []
+        self.router_restarts = 0
+        self.pids: list[dict] = []
+        self.faulted: dict[str, str] = {}  # robot -> "killed" or "hung" by fault injection (what revive undoes)
 
     def _on_sigint(self, signum, frame) -> None:
         # Raised wherever the main thread is; if that is inside a Zenoh callback the binding may swallow the
         # KeyboardInterrupt, so the flag makes the watch loop raise it again at its next turn.
+        self.interrupted = True
+        raise KeyboardInterrupt
+
+    def _on_sighup(self, signum, frame) -> None:
         self.interrupted = True
         raise KeyboardInterrupt
 
@@ -67,12 +79,14 @@ class FleetSupervisor:
         alive[dropped_robots(self.cfg.seed, n, self.cfg.faults.dropout)] = False
         adjacency = (self.topology.after_dropout(alive, self.cfg.topology.dropout_mode) if not alive.all()
                      else self.topology.adjacency)  # pre-run dropout rewires what the router enforces
+        max_bytes = MessageLimits.of_run(self.cfg).max_message_bytes
         if auth == "tls":
             router = router_config(self.endpoint, compile_acl(run, adjacency, "tls"),
-                                   tls=pems(self.run_dir / "zenoh" / "tls", "router"))
+                                   tls=pems(self.run_dir / "zenoh" / "tls", "router"), max_message_bytes=max_bytes)
         else:
             router = router_config(self.endpoint, compile_acl(run, adjacency),
-                                   str((self.run_dir / "zenoh" / "passwords.txt").resolve()))
+                                   str((self.run_dir / "zenoh" / "passwords.txt").resolve()),
+                                   max_message_bytes=max_bytes)
         creds["router"] = write_router_config(self.run_dir, router)
         return creds
 
@@ -81,14 +95,16 @@ class FleetSupervisor:
         started = time.perf_counter()
         status, error, code = "completed", None, 0
         previous = signal.signal(signal.SIGINT, self._on_sigint)
+        previous_hup = signal.signal(signal.SIGHUP, self._on_sighup)  # a closed terminal: tear down, like SIGTERM
         try:
             files = self._zenoh_files()
             config_path = str(self.run_dir / "config.toml")
-            self.children.spawn("router", ["router", "--config", str(files["router"])])
+            self.router_args = ["router", "--config", str(files["router"])]
+            self._spawn("router", self.router_args)
             self.children.wait_ready(["router"], cfg.fleet.startup_timeout_s)
             self.viz.start()
-            self.children.spawn("world", ["world", "--config", config_path, "--credentials", str(files["world"]),
-                                          "--run-dir", str(self.run_dir), *self.viz.cli_args("world")])
+            self._spawn("world", ["world", "--config", config_path, "--credentials", str(files["world"]),
+                                  "--run-dir", str(self.run_dir), *self.viz.cli_args("world")])
             self.children.wait_ready(["world"], cfg.fleet.startup_timeout_s)
             operator = read_credentials(files["operator"])
             self.operator = Bus(client_config_for(operator))
@@ -100,59 +116,104 @@ class FleetSupervisor:
                                          "--credentials", str(files[name]), *self.viz.cli_args(name)]
                 if i in self.external or i in dropped:
                     continue
-                self.children.spawn(name, self.robot_args[name])
+                self._spawn(name, self.robot_args[name])
             if self.external:
                 print(f"zenfleet run: waiting for external robots {self.external}; on their hosts run\n  zenfleet "
                       f"robot --id ID --config {config_path} --credentials {files[robot_subject(0)].parent}/"
                       f"robot_ID.json --connect {self.endpoint.split('/')[0]}/<this host>:<port of {self.endpoint}>",
                       file=sys.stderr)
-            self.record.update_manifest(processes={name: c.pid for name, c in self.children.children.items()})
-            world_code = self._watch(started)
-            if world_code != 0:
-                status, error, code = "failed", f"world server exited with {world_code}", 1
+            self._watch(started)
+            if self.router_restarts:
+                status, error = "degraded", f"the router was restarted {self.router_restarts} time(s)"
         except KeyboardInterrupt:
             status, error, code = "interrupted", "interrupted", 130
         except ChildFailed as exc:
             status, error, code = "failed", str(exc), 1
         finally:
             signal.signal(signal.SIGINT, previous)
+            signal.signal(signal.SIGHUP, previous_hup)
             self._teardown()
             self._finish_viz()
         metrics = self._metrics()
-        if status == "completed" and not metrics.get("ledger_ok", False):
+        if status in ("completed", "degraded") and not metrics.get("ledger_ok", False):
             status, error, code = "invalid", "the message ledger does not balance", 1
         self.record.finish(status, **({"error": error} if error else {}),
-                           startup_s=self.progress.get("startup_s"),
+                           startup_s=self.progress.get("startup_s"), router_restarts=self.router_restarts,
                            summary={k: metrics.get(k) for k in ("transport", "map_accuracy", "energy_j", "score")})
         self._print_end(metrics, status, error, json_out)
         return code
 
-    def _watch(self, started: float) -> int:
-        """Relay the world's progress until it exits; a crashed child ends the run."""
+    def _spawn(self, name: str, args: list[str]) -> None:
+        """Start a child and list it in the manifest (every pid this run ever started, for `ps` and tests)."""
+        child = self.children.spawn(name, args)
+        self.pids.append({"process": name, "pid": child.pid})
+        self.record.update_manifest(processes={name: c.pid for name, c in self.children.children.items()},
+                                    all_processes=self.pids)
+
+    def _watch(self, started: float) -> None:
+        """Relay the world's progress until it exits. The world must reach its end of run (its ENDED line) and
+        exit 0; any other process that exits before then, for any reason, is recorded (process_exited) and
+        ends the run failed, except the router, which is restarted (the run goes on, degraded)."""
         world = self.children.children["world"]
         while world.proc.poll() is None:
             if self.interrupted:
                 raise KeyboardInterrupt
-            for child, line in self.children.poll_lines(0.01):  # short: fault requests are served here too
-                if child.name != "world":
-                    continue
-                if line.startswith("STARTED"):
-                    self.progress["startup_s"] = round(time.perf_counter() - started, 3)
-                    self.record.event("fleet_started", 0, startup_s=self.progress["startup_s"])
-                elif line.startswith("PROGRESS"):
-                    self.progress.update(json.loads(line.split(" ", 1)[1]))
-                    self._show_progress()
+            self._relay(self.children.poll_lines(0.01), started)  # short: fault requests are served here too
             self._process_faults()
-            crashed = [c for c in self.children.crashed() if c.name != "world"]
-            if crashed:
-                names = ", ".join(f"{c.name} (exit {c.proc.returncode})" for c in crashed)
-                self.record.event("process_crashed", self.progress.get("tick", 0), processes=names)
-                raise ChildFailed(f"{names} exited during the run; see {self.run_dir / 'logs'}")
+            self._check_exits()
         for _ in range(3):  # the world's last lines
-            self.children.poll_lines(0.05)
+            self._relay(self.children.poll_lines(0.05), started)
         if not self.quiet and sys.stderr.isatty():
             print(file=sys.stderr)
-        return world.proc.returncode
+        code = world.proc.returncode
+        if code != 0 or not self.world_ended:
+            self._exited(world, "before its end of run" if code == 0 else "")
+            raise ChildFailed(f"the world server {describe_exit(code)} before the end of the run; see "
+                              f"{world.log_path}")
+
+    def _relay(self, lines, started: float) -> None:
+        for child, line in lines:
+            if child.name != "world":
+                continue
+            if line.startswith("STARTED"):
+                self.progress["startup_s"] = round(time.perf_counter() - started, 3)
+                self.record.event("fleet_started", 0, startup_s=self.progress["startup_s"])
+            elif line.startswith("PROGRESS"):
+                self.progress.update(json.loads(line.split(" ", 1)[1]))
+                self._show_progress()
+            elif line.startswith("ENDED"):
+                self.world_ended = True
+
+    def _check_exits(self) -> None:
+        for child in self.children.exited():
+            if child.name == "world":
+                continue  # _watch's loop ends on it
+            if child.name.startswith("robot_") and self.world_ended:
+                child.expected_exit = True  # robots leave once the world says the run is done
+                continue
+            self._exited(child)
+            if child.name == "router":
+                self._restart_router()
+                continue
+            raise ChildFailed(f"{child.name} {describe_exit(child.proc.returncode)} during the run; see "
+                              f"{child.log_path}")
+
+    def _exited(self, child, note: str = "") -> None:
+        child.expected_exit = True
+        self.record.event("process_exited", self.progress.get("tick", 0), process=child.name, pid=child.pid,
+                          **exit_status(child.proc.returncode), **({"note": note} if note else {}))
+
+    def _restart_router(self) -> None:
+        """The same router again: same endpoint, same config (ACL, passwords, certificates); the clients
+        reconnect by themselves (zenoh_session.RETRY). As systemd's Restart=on-failure with a start limit."""
+        if self.router_restarts >= ROUTER_RESTART_LIMIT:
+            raise ChildFailed(f"the router exited {self.router_restarts + 1} times; not restarting it again")
+        down = time.monotonic()
+        self._spawn("router", self.router_args)
+        self.children.wait_ready(["router"], self.cfg.fleet.startup_timeout_s)
+        self.router_restarts += 1
+        self.record.event("router_restarted", self.progress.get("tick", 0), restarts=self.router_restarts,
+                          restart_s=round(time.monotonic() - down, 3))
 
     def _process_faults(self) -> None:
         """Kill, hang and revive requests from the world (scheduled or from `zenfleet fault`)."""
@@ -161,33 +222,46 @@ class FleetSupervisor:
             if now >= due:
                 self.children.signal(name, signal.SIGCONT)
                 del self.resume_at[name]
+                self.faulted.pop(name, None)
                 self.record.event("robot_resumed", self.hang_ticks.pop(name, 0), robot=name, t_mono=now)
         while self.operator is not None and (m := self.operator.get(0.0)) is not None:
+            if m.kind != "put":
+                continue
             try:
                 req = json.loads(m.payload)
-                name, action = robot_subject(int(req["robot"])), req["action"]
+                robot, action, tick = int(req["robot"]), str(req["action"]), int(req.get("tick", 0))
             except (ValueError, KeyError, TypeError):
                 continue
-            tick = int(req.get("tick", 0))
-            child = self.children.children.get(name)
-            if action == "kill" and child and child.proc.poll() is None:
+            if not 0 <= robot < self.cfg.world.n_robots:
+                continue
+            name = robot_subject(robot)
+            child = self.children.children.get(name)  # None: never started here (external, dropped out)
+            running = child is not None and child.proc.poll() is None
+            if action == "kill" and running:
                 child.expected_exit = True
                 self.children.signal(name, signal.SIGKILL)
+                self.faulted[name] = "killed"
                 self.record.event("robot_kill_sent", tick, robot=name, t_mono=time.monotonic())
-            elif action == "hang" and child and child.proc.poll() is None:
+            elif action == "hang" and running:
                 self.children.signal(name, signal.SIGSTOP)
+                self.faulted[name] = "hung"
                 if req.get("args"):
                     self.resume_at[name] = time.monotonic() + float(req["args"][0])
                     self.hang_ticks[name] = tick
                 self.record.event("robot_stop_sent", tick, robot=name, t_mono=time.monotonic())
-            elif action == "revive" and name in self.robot_args:
-                if child and child.proc.poll() is None:  # hung: let it go on
-                    self.children.signal(name, signal.SIGCONT)
-                    self.resume_at.pop(name, None)
-                    self.record.event("robot_resumed", tick, robot=name, t_mono=time.monotonic())
-                else:  # killed (or never started): a fresh process that remembers nothing
-                    self.children.spawn(name, self.robot_args[name])
-                    self.record.event("robot_respawned", tick, robot=name, t_mono=time.monotonic())
+            elif action == "revive" and self.faulted.get(name) == "hung" and running:
+                self.children.signal(name, signal.SIGCONT)
+                self.resume_at.pop(name, None)
+                del self.faulted[name]
+                self.record.event("robot_resumed", tick, robot=name, t_mono=time.monotonic())
+            elif action == "revive" and self.faulted.get(name) == "killed" and not running:
+                # Only a robot this launcher started and killed: a fresh process that remembers nothing.
+                del self.faulted[name]
+                self._spawn(name, self.robot_args[name])
+                self.record.event("robot_respawned", tick, robot=name, t_mono=time.monotonic())
+            elif action == "revive":
+                self.record.event("robot_revive_refused", tick, robot=name,
+                                  reason="not a robot this launcher started and killed or hung")
 
     def _show_progress(self) -> None:
         if self.quiet:

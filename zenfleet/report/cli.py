@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from zenfleet.config.errors import Range
 from zenfleet.report.html import to_html
 from zenfleet.report.sections import (
     collapse_figure,
@@ -45,7 +46,10 @@ def load(paths: list[str]) -> pd.DataFrame:
         path = path / "results.csv" if path.is_dir() else path
         if not path.is_file():
             raise FileNotFoundError(f"no results table at {path}")
-        frames.append(pd.read_csv(path))
+        try:
+            frames.append(pd.read_csv(path))
+        except (OSError, ValueError) as exc:  # pandas' parser errors are ValueErrors
+            raise ValueError(f"{path} is not a results table: {exc}") from None
     return pd.concat(frames, ignore_index=True)
 
 
@@ -94,13 +98,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="zenfleet report", description=__doc__)
     parser.add_argument("results", nargs="+", help="grid folders or results.csv tables (several: one report)")
     parser.add_argument("--out", metavar="DIR", help="report folder (default: the first grid folder's report/)")
-    parser.add_argument("--bootstrap", type=int, default=200, help="bootstrap draws for the intervals")
+    parser.add_argument("--bootstrap", type=Range(1, 100_000, integer=True).flag(), default=200,
+                        help="bootstrap draws for the intervals")
     parser.add_argument("--title", default="zenfleet: the paper's analyses on our runs")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     try:
         df = load(args.results)
-    except (FileNotFoundError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+    except (OSError, ValueError) as exc:
         print(f"{parser.prog}: {exc}", file=sys.stderr)
         return 2
     missing = {"experiment", "topology", "hidden", "status", "score"} - set(df.columns)
@@ -108,8 +113,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{parser.prog}: not a grid results table (missing columns: {', '.join(sorted(missing))})",
               file=sys.stderr)
         return 2
+    text = [c for c in ("hidden", "score") if not pd.api.types.is_numeric_dtype(df[c])]
+    if text:
+        print(f"{parser.prog}: not a grid results table (column {text[0]!r} is not numeric)", file=sys.stderr)
+        return 2
     first = Path(args.results[0])
     out = Path(args.out) if args.out else (first if first.is_dir() else first.parent) / "report"
+    if out.exists() and not out.is_dir():
+        print(f"{parser.prog}: --out: {out} is not a folder", file=sys.stderr)
+        return 2
     summary = build(df, out, args.bootstrap, args.title)
     print(json.dumps(summary, indent=2) if args.json else f"report: {summary['report']} and {summary['html']}")
     return 0

@@ -39,8 +39,7 @@ from zenfleet.config import Config, ConfigError, load_config
 from zenfleet.fault_injection.links import LinkFaults
 from zenfleet.fault_injection.plan import build_timeline, dropped_robots
 from zenfleet.fault_injection.state import FaultTimeline
-from zenfleet.grid import arena_grid
-from zenfleet.proc import name_process, report_resources
+from zenfleet.proc import die_with_supervisor, name_process, report_resources
 from zenfleet.robot_agent.brain import RobotBrains
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
 from zenfleet.topologies import build_topology
@@ -48,6 +47,11 @@ from zenfleet.viz import recorder_kwargs
 from zenfleet.world_server.frame import SensorFrame
 
 WORLD_GRACE_S = 1.0  # the world's token may blink while this robot's own link reconnects
+LINK_RACE_S = 0.2  # a neighbour's token gone this shortly before our link went down went with the link
+REALTIME_AHEAD_S = 5.0  # real time: how far ahead of this robot a neighbour's message may be and still be kept
+MAX_PER_PUMP = 256  # messages handled per wait, at most
+MAX_PENDING_SENSORS = 64  # sensor bundles ahead of this robot's tick
+ACTED_KEPT = 1024  # ticks of "who acted" kept (longer than any delay a fault may impose)
 
 
 class Stop(BaseException):  # not Exception: a broad `except Exception` (message decoding) must not eat it
@@ -68,12 +72,12 @@ class RobotProcess:
         adjacency = topology.after_dropout(alive, cfg.topology.dropout_mode) if not alive.all() else topology.adjacency
         self.senders = [int(j) for j in np.flatnonzero(adjacency[robot_id])]
         self.receivers = [int(j) for j in np.flatnonzero(adjacency[:, robot_id])]
+        self.sender_set = frozenset(self.senders)
         self.brains = RobotBrains(cfg, [robot_id], in_degree=[len(self.senders)])
         self.controller = make_controller(cfg, 1, policy=self._policy(backend))
         self.rng = robot_rng(cfg.seed, robot_id)
-        grid = arena_grid(cfg.world)
         self.ledger = MessageLedger(n)
-        limits = MessageLimits(cfg.comm.budget_bytes, grid.nx * grid.ny, n, len(cfg.world.goal_zones))
+        limits = MessageLimits.of_run(cfg)
         self.faults = LinkFaults(cfg.seed, build_timeline(cfg.faults, n, cfg.fleet.mode))
         self.path = ReceivePath(self.ledger, limits, cfg.comm.energy_per_message_j, self.faults.delivers)
         self.limits = limits
@@ -81,6 +85,9 @@ class RobotProcess:
         self.neighbour_alive = {j: False for j in set(self.senders) | set(self.receivers)}
         self.world_alive = False
         self.world_gone_since: float | None = None
+        self.link_down_since: float | None = None  # our link to the router is down (since)
+        self.neighbour_gone_at: dict[int, float] = {}
+        self.first_tick: int | None = None  # the first tick this process saw: nothing before it can arrive
         self.routed: set[int] | None = None  # after a lost link: neighbours heard from since (None: all)
         # (tick, sender) -> (payload, message, due): due is a tick in lockstep, a wall time in real time
         self.buffer: dict[tuple[int, int], tuple[bytes, RobotMessage, float]] = {}
@@ -97,7 +104,8 @@ class RobotProcess:
 
             self.viz = RobotRecorder(self.run_id, n, robot_id, batch_ticks=25 if "save_path" in viz_target else 5,
                                      **viz_target)
-        self.bus = Bus(client_config_for(creds, connect))
+        self.bus = Bus(client_config_for(creds, connect, max_message_bytes=limits.max_message_bytes))
+        self.bus.watch_link()
         self.bus.subscribe(keys.sensors(self.run_id, robot_id))
         for j in self.senders:
             self.bus.subscribe(keys.comm(self.run_id, j))
@@ -126,14 +134,25 @@ class RobotProcess:
 
     def _pump(self, timeout_s: float) -> None:
         m = self.bus.get(timeout_s)
-        while m is not None:
+        for _ in range(MAX_PER_PUMP):  # bounded: a flood cannot keep the tick loop in here
+            if m is None:
+                return
             self._handle(m)
             m = self.bus.get(0.0)
+        if m is not None:  # taken already: handled, not lost
+            self._handle(m)
 
     def _handle(self, m) -> None:
+        if m.kind in ("link_up", "link_down"):
+            self._link(m.kind == "link_up")
+            return
+        key = keys.parse(self.run_id, m.key)
+        if key is None:
+            return
         if m.kind in ("alive", "gone"):
-            who = m.key.rsplit("/", 1)[-1]
-            if who == "world":
+            if key.kind != "alive":
+                return
+            if key.sub == "world":
                 # Gone may only mean this robot's own link dropped (after a hang, say) and is coming back:
                 # leave only if the world stays away (run() checks).
                 if m.kind == "alive" and self.world_gone_since is not None:
@@ -142,24 +161,31 @@ class RobotProcess:
                     self.routed = set()
                 self.world_alive = m.kind == "alive"
                 self.world_gone_since = None if self.world_alive else time.monotonic()
-            elif who.isdigit() and int(who) in self.neighbour_alive:
-                self.neighbour_alive[int(who)] = m.kind == "alive"
+            elif key.robot in self.neighbour_alive:
+                if m.kind == "gone" and not self.bus.connected:
+                    return  # our own link went, not the neighbour
+                if m.kind == "gone":
+                    self.neighbour_gone_at[key.robot] = time.monotonic()
+                self.neighbour_alive[key.robot] = m.kind == "alive"
             return
-        if m.key.endswith("/sensors"):
+        if key.kind == "sensors" and key.robot == self.i:
             bundle = decode_sensors(m.payload, self.i, self.cfg.world.lidar.n_beams, len(self.cfg.world.goal_zones))
             if isinstance(bundle, Rejected):
                 print(f"robot {self.i}: rejected sensors ({bundle.reason})", file=sys.stderr)
             elif bundle.tick == self.last_tick and self.last_action is not None:
                 self.bus.put(keys.action(self.run_id, self.i), self.last_action)  # the world asked again
-            elif bundle.tick > self.last_tick:
+            elif bundle.tick > self.last_tick and len(self.pending_sensors) < MAX_PENDING_SENSORS:
                 self.pending_sensors.append(bundle)
             return
-        if "/comm/" in m.key:
-            sender = keys.robot_of(m.key)
+        if key.kind == "comm" and key.robot in self.sender_set:
+            sender = key.robot
             decoded = decode_robot_message(m.payload, sender, self.limits)
             if isinstance(decoded, Rejected):
                 # Counted on arrival: a payload that cannot be read cannot say which tick it belongs to.
                 self.path.arrive(sender, self.i, m.payload, decoded=decoded)
+                return
+            if not self._in_window(decoded.tick):  # a tick no wait of this robot can use: bounded buffer
+                self.path.arrive(sender, self.i, m.payload, decoded=Rejected("tick_window", f"tick {decoded.tick}"))
                 return
             delay = self.faults.delay(sender, self.i, decoded.tick)
             if self.cfg.fleet.mode == "lockstep":
@@ -174,13 +200,13 @@ class RobotProcess:
                 self.late_messages += 1  # its tick is past: merged with the next tick's
             self.buffer[(decoded.tick, sender)] = (m.payload, decoded, due)
             return
-        if m.key.endswith("/faults"):
+        if key.kind == "world" and key.sub == "faults":
             try:
                 self.faults.set_timeline(FaultTimeline.from_list(json.loads(m.payload)["timeline"]))
             except (ValueError, KeyError, TypeError) as exc:
                 print(f"robot {self.i}: bad fault timeline ignored: {exc}", file=sys.stderr)
             return
-        if m.key.endswith("/status"):
+        if key.kind == "world" and key.sub == "status":
             try:
                 status = json.loads(m.payload)
             except ValueError:
@@ -188,11 +214,43 @@ class RobotProcess:
             if isinstance(status, dict) and status.get("state") == "done":
                 self.done = True
 
+    def _in_window(self, tick: int) -> bool:
+        """Message ticks this robot can still merge: from the oldest a delay fault may hold back (older ones
+        are merged late) to the next tick (a neighbour one tick ahead; in real time, a few seconds ahead)."""
+        ahead = 1 if self.cfg.fleet.mode == "lockstep" else 1 + int(REALTIME_AHEAD_S / self.cfg.world.ctrl_dt_s)
+        longest = max(s.delay + s.jitter for s in self.faults.timeline.states)
+        return self.last_tick - 2 - longest <= tick <= self.last_tick + ahead
+
+    def _link(self, up: bool) -> None:
+        """This robot's connection to the router went down or came back (a router restart). Down: every token
+        looks gone, so neighbours that went just before it went with the link; and the world's absence is not
+        the end of the run until the link has been back for a while."""
+        now = time.monotonic()
+        if up:
+            self.link_down_since = None
+            return
+        self.link_down_since = now
+        for j, at in self.neighbour_gone_at.items():
+            if now - at < LINK_RACE_S:
+                self.neighbour_alive[j] = True
+
+    def _count_overflow(self) -> None:
+        """Samples the bus dropped (a key's queue was full): a neighbour's count as rejected on its link."""
+        for key_text, count in self.bus.take_overflow().items():
+            key = keys.parse(self.run_id, key_text)
+            if key is not None and key.kind == "comm" and key.robot in self.sender_set:
+                self.ledger.dropped_invalid[key.robot, self.i] += count
+                self.path.rejected[self.i]["queue_overflow"] += count
+
     # --- the loop --------------------------------------------------------------------------------------
 
     def run(self) -> None:
         while not self.done:
-            if self.world_gone_since is not None and time.monotonic() - self.world_gone_since > WORLD_GRACE_S:
+            now = time.monotonic()
+            if self.link_down_since is not None:
+                if now - self.link_down_since > self.cfg.fleet.startup_timeout_s * 2:
+                    raise Stop("no router")
+            elif self.world_gone_since is not None and now - self.world_gone_since > WORLD_GRACE_S:
                 raise Stop("the world is gone")
             if self.pending_sensors:
                 bundle = min(self.pending_sensors, key=lambda b: b.tick)
@@ -205,8 +263,12 @@ class RobotProcess:
         tick = bundle.tick
         t0 = time.perf_counter()
         c0 = time.process_time()
+        if self.first_tick is None:
+            self.first_tick = tick
+        self._count_overflow()
         if tick > 0:
             self.acted[tick - 1] = frozenset(bundle.acted)
+            self.acted.pop(tick - 1 - ACTED_KEPT, None)
         lockstep = self.cfg.fleet.mode == "lockstep"
         if tick == 0:
             self._wait_for_neighbour_tokens()
@@ -264,7 +326,8 @@ class RobotProcess:
         (so they sent it) and that were not silenced, whose delay brings it to this tick."""
         longest = max(s.delay + s.jitter for s in self.faults.timeline.states)
         out = []
-        for t in range(max(0, tick - 1 - longest), tick):
+        # A respawned robot subscribed at its first tick: what neighbours sent before then never reached it.
+        for t in range(max(0, tick - 1 - longest, self.first_tick or 0), tick):
             for j in self.senders:
                 if self.routed is not None and j not in self.routed:
                     continue
@@ -295,6 +358,7 @@ class RobotProcess:
 
     def _report(self, tick: int, final: bool = False) -> None:
         """The map and this robot's side of the ledger, for the timeline and (final) the run's metrics."""
+        self._count_overflow()
         if final:
             for key in sorted(self.buffer):  # still delayed at the end: lost in flight
                 self.path.lost_in_flight(key[1], self.i)
@@ -330,6 +394,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--viz-url", metavar="URL", help="stream to a Rerun viewer or hub at URL")
     args = parser.parse_args(argv)
     name_process(f"zf-robot-{args.id}")
+    die_with_supervisor(signal.SIGKILL)  # nothing to write: the world keeps the record (and a hung robot dies too)
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     try:
         cfg = load_config(args.config)
@@ -351,6 +416,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"zenfleet robot: {exc}", file=sys.stderr)
         return 2
+    except ConnectionError as exc:
+        print(f"zenfleet robot: {exc}", file=sys.stderr)
+        return 1
     print(f"READY robot {args.id}", flush=True)
     try:
         robot.run()

@@ -13,8 +13,10 @@ import pandas as pd
 
 from zenfleet.analysis.robustness import collapse_point, drop_against_noise, normalise, within_noise
 from zenfleet.config import ConfigError, load_config
+from zenfleet.config.errors import FRACTION, POSITIVE, PROBABILITY, SEED, Range
+from zenfleet.config.world import MAX_ROBOTS
 from zenfleet.experiments.runner import GridRunner
-from zenfleet.experiments.spec import GridConfig, SweepConfig, check_plans, expand
+from zenfleet.experiments.spec import MAX_JOBS, MAX_RUNS, GridConfig, SweepConfig, check_plans, expand
 from zenfleet.run_record import strict_json
 from zenfleet.topologies import build_topology
 from zenfleet.topologies.percolation import (
@@ -112,16 +114,18 @@ def comparison_rows(theory_rows: list[dict], results: dict) -> list[dict]:
 
 def run(args) -> dict:
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     overrides = tuple(args.set)
-    theory_rows, curves = theory(args.families, args.sizes, args.samples, args.seed, overrides)
-    pd.DataFrame(theory_rows).to_csv(out / "theory.csv", index=False)
     grids = [sweep_grid(f, n, kind, levels, args.replicates, args.seconds, args.mode, args.base_seed, overrides)
              for f in args.families for n in args.sizes
              for kind, levels in (("dropout", args.dropout), ("loss", args.loss)) if levels]
     plans = {g.name: expand(g) for g in grids}
-    for g in grids:  # every run's config resolves before anything starts
+    for g in grids:  # every run's config resolves before anything starts (or is written)
         check_plans(g, plans[g.name])
+    theory_rows, curves = theory(args.families, args.sizes, args.samples, args.seed, overrides)
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--out", f"{out} is not a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    pd.DataFrame(theory_rows).to_csv(out / "theory.csv", index=False)
     results = {}
     for g in grids:
         GridRunner(g, plans[g.name], out / "sweeps" / g.name, jobs=args.jobs, progress=not args.quiet).run()
@@ -199,17 +203,20 @@ def _markdown(theory_rows, comparison, args, figures) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="zenfleet stress percolation", description=__doc__)
     parser.add_argument("--families", nargs="+", default=list(FAMILIES), choices=FAMILIES)
-    parser.add_argument("--sizes", type=int, nargs="+", default=[10, 20, 50])
-    parser.add_argument("--dropout", type=float, nargs="*", default=list(DROPOUT), help="dropout levels (none: skip)")
-    parser.add_argument("--loss", type=float, nargs="*", default=list(LOSS), help="loss levels (none: skip)")
-    parser.add_argument("--replicates", type=int, default=2)
-    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--sizes", type=Range(2, MAX_ROBOTS, integer=True).flag(), nargs="+", default=[10, 20, 50])
+    parser.add_argument("--dropout", type=FRACTION.flag(), nargs="*", default=list(DROPOUT),
+                        help="dropout levels (none: skip)")
+    parser.add_argument("--loss", type=PROBABILITY.flag(), nargs="*", default=list(LOSS),
+                        help="loss levels (none: skip)")
+    parser.add_argument("--replicates", type=Range(1, MAX_RUNS, integer=True).flag(), default=2)
+    parser.add_argument("--seconds", type=POSITIVE.flag(), default=60.0)
     parser.add_argument("--mode", choices=("twin", "fleet"), default="twin")
     parser.add_argument("--metric", default="map_accuracy", help="results column the collapse is measured on")
-    parser.add_argument("--samples", type=int, default=400, help="Monte Carlo draws per removal fraction")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--base-seed", type=int, default=6000)
-    parser.add_argument("--jobs", type=int, default=0)
+    parser.add_argument("--samples", type=Range(1, 100_000, integer=True).flag(), default=400,
+                        help="Monte Carlo draws per removal fraction")
+    parser.add_argument("--seed", type=SEED.flag(), default=0)
+    parser.add_argument("--base-seed", type=SEED.flag(), default=6000)
+    parser.add_argument("--jobs", type=Range(0, MAX_JOBS, integer=True).flag(), default=0)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override, every run")
     parser.add_argument("--out", default="runs/percolation")
     parser.add_argument("--quiet", action="store_true")

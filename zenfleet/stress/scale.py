@@ -12,6 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
+from zenfleet.config import ConfigError, load_config
+from zenfleet.config.errors import POSITIVE
+from zenfleet.config.world import ROBOTS
+from zenfleet.experiments.spec import TOPOLOGIES as FAMILIES
+
 
 def resources(run_dir: Path) -> dict[str, dict]:
     """The RESOURCES line each fleet process wrote into its log (CPU seconds, resident memory)."""
@@ -73,11 +78,17 @@ def measure(sizes, topologies, seconds: float, out: Path | None = None) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="zenfleet stress scale", description=__doc__)
-    parser.add_argument("--sizes", type=int, nargs="+", default=[10, 20, 50])
-    parser.add_argument("--topologies", nargs="+", default=["ring", "mh"])
-    parser.add_argument("--seconds", type=float, default=20.0, help="episode length per fleet (simulated)")
+    parser.add_argument("--sizes", type=ROBOTS.flag(), nargs="+", default=[10, 20, 50])
+    parser.add_argument("--topologies", nargs="+", default=["ring", "mh"], choices=FAMILIES)
+    parser.add_argument("--seconds", type=POSITIVE.flag(), default=20.0, help="episode length per fleet (simulated)")
     parser.add_argument("--out", help="keep the run folders here")
     args = parser.parse_args(argv)
+    try:  # every fleet's config resolves before the first starts
+        for n in args.sizes:
+            load_config(None, [f"world.n_robots={n}"]).world.steps_for(args.seconds)
+    except ConfigError as exc:
+        print(f"{parser.prog}: {exc}", file=sys.stderr)
+        return 2
     try:
         result = measure(args.sizes, args.topologies, args.seconds, Path(args.out) if args.out else None)
     except RuntimeError as exc:

@@ -8,9 +8,10 @@ import sys
 from pathlib import Path
 
 from zenfleet.config import Config, config_to_dict, dumps_toml, load_config
-from zenfleet.config.cli import add_config_args, config_from_args, report_config_error
+from zenfleet.config.cli import add_config_args, report_config_error
 from zenfleet.config.errors import ConfigError
-from zenfleet.run_record import CONFIG, RunRecord, interrupt_on_sigterm
+from zenfleet.run_record import CONFIG, RunRecord, interrupt_on_sigterm, run_location
+from zenfleet.sim import with_flags
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -34,26 +35,25 @@ def build_parser() -> argparse.ArgumentParser:
 def resolve(args: argparse.Namespace) -> Config:
     shorthand = []
     if args.topology:
-        shorthand.append(f'topology.name="{args.topology}"')
+        shorthand.append(("--topology", f"topology.name={json.dumps(args.topology)}"))
     if args.hidden is not None:
-        shorthand.append(f"policy.hidden={args.hidden}")
+        shorthand.append(("--hidden", f"policy.hidden={args.hidden}"))
     if args.steps is not None:
-        shorthand.append(f"train.steps={args.steps}")
+        shorthand.append(("--steps", f"train.steps={args.steps}"))
     if args.envs is not None:
-        shorthand.append(f"train.n_envs={args.envs}")
+        shorthand.append(("--envs", f"train.n_envs={args.envs}"))
     if args.viz:
         mode, *rest = args.viz
-        shorthand.append(f'viz.mode="{mode}"')
+        shorthand.append(("--viz", f"viz.mode={json.dumps(mode)}"))
         if rest:
-            shorthand.append(f"viz.url={json.dumps(rest[0])}")
+            shorthand.append(("--viz", f"viz.url={json.dumps(rest[0])}"))
     if args.resume:
-        if args.config or args.overrides or args.topology or args.hidden is not None:
-            raise ConfigError("train", "--resume takes the run's own config; only --steps and --viz may change")
+        if args.config or args.overrides or args.topology or args.hidden is not None or args.seed is not None:
+            raise ConfigError("--resume", "--resume takes the run's own config; only --steps and --viz may change")
         if not (Path(args.resume) / CONFIG).is_file():
-            raise ConfigError("train", f"--resume: no training run at {args.resume}")
+            raise ConfigError("--resume", f"no training run at {args.resume}")
         args.config = str(Path(args.resume) / CONFIG)
-    args.overrides = [*args.overrides, *shorthand]
-    cfg = config_from_args(args)
+    cfg = with_flags(args, shorthand)
     if cfg.policy.path and not Path(cfg.policy.path).is_file():
         raise ConfigError("policy.path", f"checkpoint not found: {cfg.policy.path}")
     from zenfleet.topologies import build_topology
@@ -68,6 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         cfg = resolve(args)
+        if not args.resume:
+            run_id, run_dir = run_location("train", cfg.seed, args.runs_dir, args.run_id, args.out)
     except ConfigError as exc:
         return report_config_error(parser.prog, exc)
     from zenfleet.training.trainer import Trainer
@@ -80,9 +82,9 @@ def main(argv: list[str] | None = None) -> int:
                 (record.path / CONFIG).write_text(dumps_toml(config_to_dict(cfg)))
                 record.update_manifest(config=config_to_dict(cfg))
         else:
-            record = RunRecord("train", cfg, ["train", *argv], root=args.runs_dir, run_id=args.run_id,
-                               path=args.out, extra={"kind": "training"})
-    except FileExistsError as exc:
+            record = RunRecord("train", cfg, ["train", *argv], run_id=run_id, path=run_dir,
+                               extra={"kind": "training"})
+    except OSError as exc:  # not empty, or not writable
         print(f"{parser.prog}: {exc}", file=sys.stderr)
         return 2
     recorder = _recorder(cfg, record)

@@ -15,6 +15,7 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -24,6 +25,7 @@ from zenfleet.comm.credentials import read_credentials
 from zenfleet.comm.ledger import MessageLedger
 from zenfleet.comm.messages import (
     ActionCommand,
+    MessageLimits,
     Rejected,
     RobotReport,
     SensorBundle,
@@ -34,12 +36,13 @@ from zenfleet.comm.messages import (
 )
 from zenfleet.comm.zenoh_session import Bus, client_config_for
 from zenfleet.config import Config, ConfigError, load_config
+from zenfleet.config.world import EPISODE_STEPS
 from zenfleet.fault_injection.coordinator import FaultCoordinator
 from zenfleet.fault_injection.links import LinkFaults
 from zenfleet.fault_injection.plan import dropped_robots
 from zenfleet.metrics import fleet_metrics, timeline_row
-from zenfleet.proc import name_process, report_resources
-from zenfleet.run_record import METRICS_EVERY_TICKS, RunFiles, _jsonable
+from zenfleet.proc import die_with_supervisor, name_process, report_resources, supervisor_gone
+from zenfleet.run_record import METRICS_EVERY_TICKS, RunFiles, _jsonable, mark_manifest
 from zenfleet.topologies import build_topology
 from zenfleet.viz import recorder_kwargs
 from zenfleet.world_server.frame import SensorFrame
@@ -48,6 +51,16 @@ from zenfleet.world_server.world import World
 STOP = int(Action.STOP)
 _NO_REPORT = RobotReport(-1, -1, np.zeros(0, np.float32), np.zeros((0, 4), np.int64), np.zeros((0, 2), np.int64))
 
+
+
+MAX_PER_PUMP = 256  # messages handled per wait, at most
+LINK_RACE_S = 0.05  # a token gone this shortly before our link went down went with the link
+
+
+class LinkGap(NamedTuple):
+    down_at: float
+    up_at: float | None
+    awaited: set[int]  # robots alive before the gap, not yet seen again
 
 
 class Stop(BaseException):  # not Exception: a broad `except Exception` (message decoding) must not eat it
@@ -78,7 +91,9 @@ class WorldServer:
         # Lost at some point (killed, or its link dropped): its side of the ledger is incomplete.
         self.restarted = np.zeros(self.n, dtype=bool)
         self.files = RunFiles(run_dir)
-        self.bus = Bus(client_config_for(creds, connect))
+        self.bus = Bus(client_config_for(creds, connect,
+                                         max_message_bytes=MessageLimits.of_run(cfg).max_message_bytes))
+        self.bus.watch_link()
         # One subscriber per robot key, not robot/*/action: a robot learns of a subscription only through its
         # own ACL rules, and a wildcard one is not wholly covered by them (delivery then became erratic).
         for i in range(self.n):
@@ -94,6 +109,9 @@ class WorldServer:
         self.invalid: dict[str, int] = {}
         self.misses = np.zeros(self.n, dtype=np.int64)
         self.started_wall: float | None = None
+        self.gap: LinkGap | None = None
+        self.link_gaps = 0
+        self.pending_loss: dict[int, float] = {}  # robot -> when its token went (a loss not yet settled)
         self.timing = {"publish_s": 0.0, "wait_s": 0.0, "step_s": 0.0}
 
     def _event(self, kind: str, tick: int, **fields) -> None:
@@ -107,45 +125,122 @@ class WorldServer:
     def _pump(self, timeout_s: float) -> None:
         """Handle whatever arrives within timeout_s (at least one message if any comes)."""
         m = self.bus.get(timeout_s)
-        while m is not None:
+        for _ in range(MAX_PER_PUMP):  # bounded: a flood cannot keep the tick loop in here
+            if m is None:
+                break
             self._handle(m)
             m = self.bus.get(0.0)
+        else:
+            if m is not None:  # taken already: handled, not lost
+                self._handle(m)
+        self._settle_losses()
 
     def _handle(self, m) -> None:
-        robot = keys.robot_of(m.key)
-        if m.kind in ("alive", "gone"):
-            if robot is not None and robot < self.n and self.expected[robot]:
-                was = self.alive[robot]
-                self.alive[robot] = m.kind == "alive"
-                self.ever_alive[robot] |= self.alive[robot]
-                if self.started_wall is not None and was != self.alive[robot]:
-                    self._event("robot_lost" if was else "robot_back", max(self.world.tick, 0), robot=robot,
-                                     t_mono=time.monotonic())
-                    # Messages in flight while its link was down were lost in transport, unaccountably.
-                    self.restarted[robot] |= bool(was)
+        if m.kind in ("link_up", "link_down"):
+            self._link(m.kind == "link_up")
             return
-        if "/control/" in m.key:
+        key = keys.parse(self.run_id, m.key)
+        if key is None:
+            return
+        robot = key.robot
+        if m.kind in ("alive", "gone"):
+            if key.kind == "alive" and robot is not None and robot < self.n and self.expected[robot]:
+                self._liveliness(robot, m.kind == "alive")
+            return
+        if key.kind == "control":
             self._control(m.payload)
             return
         if robot is None or robot >= self.n:
             return
-        if m.key.endswith("/action"):
+        if key.kind == "action":
             cmd = decode_action(m.payload, robot, self.n)
             if isinstance(cmd, Rejected):
-                self.invalid[cmd.reason] = self.invalid.get(cmd.reason, 0) + 1
-            else:
+                self._invalid(cmd.reason)
+            elif cmd.tick > self.world.tick:  # no robot acts on a tick it has not sensed
+                self._invalid("tick_window")
+            elif cmd.tick == self.world.tick:  # an earlier tick's is a resend that came late: nothing to do
                 self.actions[robot] = cmd
-        elif m.key.endswith("/report"):
+        elif key.kind == "report":
             report = decode_report(m.payload, robot, self.n, self.world.grid.nx * self.world.grid.ny)
             if isinstance(report, Rejected):
-                self.invalid[report.reason] = self.invalid.get(report.reason, 0) + 1
+                self._invalid(report.reason)
+            elif report.tick > max(self.world.tick, 0):
+                self._invalid("tick_window")
             else:
                 self.reports[robot] = report
+
+    def _invalid(self, reason: str) -> None:
+        self.invalid[reason] = self.invalid.get(reason, 0) + 1
+
+    def _liveliness(self, robot: int, alive: bool) -> None:
+        if self.gap is not None:  # our own link to the router is down or just back: tokens say nothing yet
+            if alive:
+                self.gap.awaited.discard(robot)
+            return
+        if not alive and self.alive[robot] and self.started_wall is not None:
+            # Zenoh reports our own link going down after or before the tokens it takes with it: a loss
+            # counts once LINK_RACE_S has passed without the link going (_settle_losses).
+            self.pending_loss.setdefault(robot, time.monotonic())
+            return
+        self.pending_loss.pop(robot, None)
+        self._set_alive(robot, alive)
+
+    def _settle_losses(self) -> None:
+        now = time.monotonic()
+        for robot, at in list(self.pending_loss.items()):
+            if now - at >= LINK_RACE_S:
+                del self.pending_loss[robot]
+                self._set_alive(robot, False)
+
+    def _set_alive(self, robot: int, alive: bool) -> None:
+        was = self.alive[robot]
+        self.alive[robot] = alive
+        self.ever_alive[robot] |= alive
+        if self.started_wall is not None and was != alive:
+            self._event("robot_lost" if was else "robot_back", max(self.world.tick, 0), robot=robot,
+                        t_mono=time.monotonic())
+            # Messages in flight while its link was down were lost in transport, unaccountably.
+            self.restarted[robot] |= bool(was)
+
+    def _link(self, up: bool) -> None:
+        """This process's connection to the router went down (every token then looks gone) or came back. Down,
+        the run pauses (lockstep); back, it waits for the robots it had to show their tokens again: those
+        that do not within fleet.startup_timeout_s are lost. Messages lost in the gap are counted in the
+        ledger (lost in flight, see metrics)."""
+        now, tick = time.monotonic(), max(self.world.tick, 0)
+        if not up:
+            self.link_gaps += 1
+            self.pending_loss.clear()  # those tokens went with the link, not with their robots
+            self.gap = LinkGap(now, None, set())
+            self._event("router_link_lost", tick, t_mono=now)
+            return
+        if self.gap is None:
+            return
+        self.gap = LinkGap(self.gap.down_at, now, {int(r) for r in np.flatnonzero(self.alive)})
+        self._event("router_link_back", tick, gap_s=round(now - self.gap.down_at, 3), t_mono=now)
+
+    def _in_gap(self) -> bool:
+        """Whether the run waits on the router link (down, or back with robots not yet seen again)."""
+        gap = self.gap
+        if gap is None:
+            return False
+        now = time.monotonic()
+        limit = self.cfg.fleet.startup_timeout_s
+        if gap.up_at is None:
+            if now - gap.down_at > 2 * limit:
+                raise TimeoutError(f"no router for {2 * limit:.0f} s")
+            return True
+        if gap.awaited and now - gap.up_at < limit:
+            return True
+        self.gap = None
+        for r in sorted(gap.awaited):  # gone in the gap: lost for good
+            self._liveliness(r, False)
+        return False
 
     def _control(self, payload: bytes) -> None:
         msg = decode_control(payload)
         if isinstance(msg, Rejected):
-            self.invalid[msg.reason] = self.invalid.get(msg.reason, 0) + 1
+            self._invalid(msg.reason)
             return
         if msg.command == "status":
             self._ack({"seq": msg.seq, "ok": True, "alive": np.flatnonzero(self.alive).tolist(),
@@ -179,6 +274,10 @@ class WorldServer:
     def _robot_fault(self, tick: int, seq: int | None, fault) -> tuple[bool, dict]:
         """Ask the launcher (it owns the processes) to kill, stop or revive a robot; await the effect."""
         r = fault.robot
+        if fault.action == "revive" and (self.alive[r] or not self.expected[r]):
+            # Nothing to revive: a running robot, or one not in the run (dropped out); the launcher refuses too.
+            self._event("robot_fault_refused", tick, action=fault.action, robot=r)
+            return False, {"error": f"robot {r} is {'running' if self.alive[r] else 'not in this run'}"}
         sent = time.monotonic()
         self.bus.put(keys.world(self.run_id, "process"), json.dumps(
             {"seq": seq, "action": fault.action, "robot": r, "args": list(fault.args), "tick": tick}).encode())
@@ -272,6 +371,10 @@ class WorldServer:
         start = time.monotonic()
         resend_at = start + fleet.resend_s
         while True:
+            if self._in_gap():  # the router is away: neither a timeout nor a missing action counts
+                self._pump(0.02)
+                start = resend_at = time.monotonic()
+                continue
             pending = [i for i in np.flatnonzero(self.alive) if self._action_for(i, tick) is None]
             if not pending:
                 break
@@ -342,6 +445,7 @@ class WorldServer:
                 resend_at = time.monotonic() + 1.0
             self._pump(0.05)
         wall = time.perf_counter() - self.started_wall
+        print(f"ENDED {json.dumps({'tick': self.world.tick})}", flush=True)  # robots may leave from here on
         self.bus.put(keys.world(self.run_id, "status"), json.dumps({"state": "done", "tick": self.world.tick}).encode())
         metrics = self.metrics() | {
             "mode": self.cfg.fleet.mode, "rtf": self.cfg.fleet.rtf, "wall_time_s": round(wall, 4),
@@ -349,6 +453,8 @@ class WorldServer:
             "missed_deadlines": int(self.misses.sum()), "missed_ticks_per_robot": self.misses.tolist(),
             "terminated": bool(self.world.delivered.all()), "reports_missing": waiting(),
             "invalid_at_world": dict(self.invalid),
+            "router_link_gaps": self.link_gaps,
+            "queue_overflow_at_world": dict(self.bus.overflow),
             "world_ms_per_tick": {k.removesuffix("_s"): round(v / max(self.world.tick, 1) * 1e3, 4)
                                   for k, v in self.timing.items()},
         }
@@ -396,6 +502,9 @@ class WorldServer:
         # A robot that was killed (its process, and its counts, started over) or never reported has only part
         # of its side of the ledger: links touching it cannot be checked, the others must balance.
         complete = reported & ~self.restarted
+        checkable = complete[:, None] & complete[None, :]
+        if self.link_gaps:  # the router was away: what it never forwarded was lost in flight, counted so
+            ledger.account_lost_in_flight(checkable)
         out = fleet_metrics(
             self.cfg, tick=self.world.tick, seed=self.cfg.seed, topology=self.topology.name,
             box_colours=self.world.box_colours, delivered=self.world.delivered, logodds=logodds,
@@ -403,7 +512,6 @@ class WorldServer:
             alive=reported & self.alive,  # a killed robot's last report is not a live robot's map
             adjacency=self.adjacency,
         )
-        checkable = complete[:, None] & complete[None, :]
         bad = [(j, i) for j, i in ledger.violations() if checkable[j, i]]
         used = ~checkable & (ledger.sent + ledger.delivered > 0)
         unchecked = sorted((int(j), int(i)) for j, i in zip(*np.nonzero(used), strict=True))
@@ -427,14 +535,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--credentials", required=True, help="RUN/zenoh/credentials/world.json")
     parser.add_argument("--run-dir", required=True, help="the run folder to write into")
     parser.add_argument("--connect", help="router endpoint, e.g. tcp/10.0.0.5:7447 (default: from credentials)")
-    parser.add_argument("--steps", type=int, help="control steps (default: world.episode_steps)")
+    parser.add_argument("--steps", type=EPISODE_STEPS.flag(), help="control steps (default: world.episode_steps)")
     parser.add_argument("--viz-save", metavar="PATH", help="write this process's Rerun stream to PATH")
     parser.add_argument("--viz-url", metavar="URL", help="stream to a Rerun viewer or hub at URL")
     args = parser.parse_args(argv)
     name_process("zf-world")
+    supervisor = die_with_supervisor(signal.SIGTERM)  # SIGTERM: the world still writes what it has
     try:
         cfg = load_config(args.config)
         creds = read_credentials(args.credentials)
+        if not Path(args.run_dir).is_dir():
+            raise ValueError(f"--run-dir: {args.run_dir} is not a folder")
     except (ConfigError, ValueError) as exc:
         print(f"zenfleet world: {exc}", file=sys.stderr)
         return 2
@@ -444,7 +555,11 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    server = WorldServer(cfg, creds, Path(args.run_dir), args.connect, recorder_kwargs(args.viz_save, args.viz_url))
+    try:
+        server = WorldServer(cfg, creds, Path(args.run_dir), args.connect, recorder_kwargs(args.viz_save, args.viz_url))
+    except ConnectionError as exc:
+        print(f"zenfleet world: {exc}", file=sys.stderr)
+        return 1
     print("READY world", flush=True)
     try:
         server.wait_for_robots()
@@ -457,6 +572,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     except Stop:
         server.files.write_metrics(server._partial_metrics() | {"interrupted": True})
+        if supervisor_gone(supervisor):  # nobody else is left to say what happened
+            server._event("launcher_lost", max(server.world.tick, 0), launcher_pid=supervisor)
+            mark_manifest(Path(args.run_dir), status="failed", error="the launcher died during the run")
         return 130
     except TimeoutError as exc:
         print(f"zenfleet world: {exc}", file=sys.stderr)
