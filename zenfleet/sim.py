@@ -82,6 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = resolve_config(args)
         run_id, run_dir = run_location("sim", cfg.seed, args.runs_dir, args.run_id, args.out)
+        from zenfleet.viz.session import VizPlan
+
+        VizPlan.check(cfg)  # a viewer that cannot start fails before the run folder exists
     except ConfigError as exc:
         return report_config_error(parser.prog, exc)
     from zenfleet.twin.runner import run_episode

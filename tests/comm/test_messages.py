@@ -598,5 +598,5 @@ def test_control_word_with_trailing_newline_is_rejected(c):
 
 def test_reasons_are_the_documented_set():
     assert set(REASONS) == {"too_large", "malformed", "version", "kind", "missing_field", "unknown_field", "type",
-                            "shape", "non_finite", "out_of_range", "spoofed"}
+                            "shape", "non_finite", "out_of_range", "spoofed", "tick_window", "queue_overflow"}
     assert messages.PROTOCOL_VERSION == 1 and messages.N_ACTIONS == 5

@@ -98,8 +98,8 @@ def test_ledger_accounts_for_every_message(evs):
     np.testing.assert_array_equal(led.received_by(), delivered.sum(axis=0))
     np.testing.assert_allclose(path.energy_j, E * delivered.sum(axis=0), rtol=0, atol=1e-12)
     assert led.totals() == {"sent": len(evs), "delivered": int(delivered.sum()), "dropped_fault": int(fault.sum()),
-                            "dropped_invalid": int(invalid.sum()), "bytes_sent": int(bytes_sent.sum()),
-                            "bytes_delivered": int(bytes_delivered.sum())}
+                            "dropped_invalid": int(invalid.sum()), "lost_in_flight": 0,
+                            "bytes_sent": int(bytes_sent.sum()), "bytes_delivered": int(bytes_delivered.sum())}
     rows = {(row["sender"], row["receiver"]): row for row in led.per_link()}
     assert set(rows) == {(int(j), int(i)) for j, i in zip(*np.nonzero(sent), strict=True)}
     for (j, i), row in rows.items():

@@ -107,3 +107,17 @@ def events(run: Path) -> list[dict]:
         return [json.loads(line) for line in (run / "events.jsonl").read_text().splitlines() if line.strip()]
     except OSError:
         return []
+
+
+def netns_problem(euid: int, ip: str | None, probe) -> str | None:
+    """Why network namespaces (the multi-host tests' hosts) cannot be made here, or None: they need root,
+    iproute2, and a kernel and sandbox that allow `ip netns add` (`probe` tries it, raising on refusal)."""
+    if euid != 0:
+        return "needs root (network namespaces)"
+    if ip is None:
+        return "needs iproute2 (`ip netns`)"
+    try:
+        probe()
+    except (subprocess.CalledProcessError, OSError) as exc:
+        return f"`ip netns add` is not allowed here: {getattr(exc, 'stderr', None) or exc}"
+    return None

@@ -16,7 +16,6 @@ from collections import Counter
 
 import numpy as np
 import pytest
-import zenoh
 
 from tests.fleet.zenoh_helpers import (
     Inbox,
@@ -384,7 +383,7 @@ def test_bad_credentials_cannot_open_a_session(ring, case):
         settle(boxes + [Inbox(bad)])
     # Observed: the router refuses the link during authentication and zenoh.open raises at once.
     assert kind == "error", f"a session as {user!r} was opened"
-    assert isinstance(value, zenoh.ZError) and "Unable to connect" in str(value), repr(value)
+    assert isinstance(value, ConnectionError) and "Unable to connect" in str(value), repr(value)
     # the router is unharmed and the genuine robot 1 still gets through
     assert ring.proc.poll() is None
     genuine = ring.bus(robot_subject(1))

@@ -78,16 +78,16 @@ def _flood(run, robot: int, seconds: float) -> dict[str, int]:
 
 def test_a_flood_from_one_robots_credentials_is_counted_and_bounded(tmp_path):
     with Launch(tmp_path / "r", "--seconds", "60", "--set", "world.n_robots=3", "--topology", "ring",
-                "--set", 'policy.kind="random"') as launch:
+                "--set", 'policy.kind="random"', "--no-figures") as launch:
         pids = launch.wait_started()
         wait_for(lambda: tick(launch.run) >= 50, 60, "tick 50", launch.proc)
         before = {name: _rss_mb(pid) for name, pid in pids.items()}
         sampler = RssSampler(pids)
         sampler.start()
         sent = _flood(launch.run, 1, FLOOD_S)
-        code, manifest = finish(launch)
-        sampler.halt.set()
+        sampler.halt.set()  # the flood's window only: the world's end of run (maps, metrics) costs memory too
         sampler.join()
+        code, manifest = finish(launch)
     growth = {name: round(sampler.peak[name] - before[name], 1) for name in pids}
     print(f"flood {sent}; peak RSS MB {({k: round(v, 1) for k, v in sampler.peak.items()})}; growth {growth}")
     assert all(g <= RSS_GROWTH_BOUND_MB for g in growth.values()), growth
@@ -104,25 +104,28 @@ def test_a_flood_from_one_robots_credentials_is_counted_and_bounded(tmp_path):
     assert not any(alive(pid) for pid in launch.pids())
 
 
+def _ticks_done(run, n_robots: int) -> int:
+    """Ticks the world has recorded (trajectory.csv: a row per robot per tick, flushed every tick)."""
+    try:
+        with open(run / "trajectory.csv") as fh:
+            return (sum(1 for _ in fh) - 1) // n_robots
+    except OSError:
+        return 0
+
+
 def test_the_world_keeps_ticking_under_a_flood(tmp_path):
-    """A flood on one key cannot starve the world's tick loop: ticks advance while it lasts."""
-    with Launch(tmp_path / "r", "--seconds", "400", "--set", "world.n_robots=3",
-                "--set", 'policy.kind="random"') as launch:
+    """A flood on one robot's keys cannot starve the world's tick loop: in real time (ticks paced by the wall
+    clock, a robot that misses a deadline keeps its last action) the ticks keep their pace while it lasts."""
+    rtf, ctrl_dt_s = 1.0, 0.2
+    with Launch(tmp_path / "r", "--seconds", "400", "--set", "world.n_robots=3", "--mode", "realtime",
+                "--rtf", str(rtf), "--set", 'policy.kind="random"', "--no-figures") as launch:
         launch.wait_started()
-        wait_for(lambda: tick(launch.run) >= 50, 60, "tick 50", launch.proc)
-        done = threading.Event()
-        ticks: list[int] = []
-
-        def watch() -> None:
-            start = tick(launch.run)
-            while not done.wait(0.2):
-                ticks.append(tick(launch.run) - start)
-
-        watcher = threading.Thread(target=watch, daemon=True)
-        watcher.start()
+        wait_for(lambda: _ticks_done(launch.run, 3) >= 10, 60, "tick 10", launch.proc)
+        t0, before = time.monotonic(), _ticks_done(launch.run, 3)
         _flood(launch.run, 2, FLOOD_S)
-        done.set()
-        watcher.join()
-        os.killpg(launch.proc.pid, signal.SIGINT)
+        elapsed, during = time.monotonic() - t0, _ticks_done(launch.run, 3) - before
+        os.kill(launch.proc.pid, signal.SIGINT)
         launch.proc.wait(60)
-    assert ticks and ticks[-1] >= 50, ticks  # metrics.json is written every 50 ticks: at least one more
+    paced = elapsed * rtf / ctrl_dt_s
+    print(f"flood: {during} ticks in {elapsed:.2f} s, {paced:.1f} at the real-time pace")
+    assert during >= 0.5 * paced, (during, paced)

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.fleet.fleet_helpers import netns_problem
 from zenfleet.comm import keys
 from zenfleet.comm.certs import create_authority, issue
 
@@ -33,21 +34,13 @@ def _sh(*cmd: str) -> None:
     subprocess.run(cmd, check=True, capture_output=True, text=True)
 
 
-def _netns_usable() -> str | None:
-    if os.geteuid() != 0:
-        return "needs root (network namespaces)"
-    if shutil.which("ip") is None:
-        return "needs iproute2 (`ip netns`)"
+def _probe_netns() -> None:
     probe = f"zfprobe{os.getpid() % 100000}"
-    try:
-        _sh("ip", "netns", "add", probe)
-        _sh("ip", "netns", "del", probe)
-    except (subprocess.CalledProcessError, OSError) as exc:
-        return f"`ip netns add` is not allowed here: {getattr(exc, 'stderr', exc)}"
-    return None
+    _sh("ip", "netns", "add", probe)
+    _sh("ip", "netns", "del", probe)
 
 
-SKIP = _netns_usable()
+SKIP = netns_problem(os.geteuid(), shutil.which("ip"), _probe_netns)
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(SKIP is not None, reason=SKIP or "")]
 
 

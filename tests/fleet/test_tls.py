@@ -10,7 +10,6 @@ import threading
 from pathlib import Path
 
 import pytest
-import zenoh
 from cryptography import x509
 from cryptography.hazmat.primitives import serialization
 
@@ -66,7 +65,7 @@ def test_certificates_of_another_authority_or_name_move_nothing(tmp_path):
         key, ca = create_authority(tmp_path / "evil", "evil")
         issue(tmp_path / "evil", "evil", "robot_01", key, ca)
         kind, value = _open(r.endpoint, _pems(tmp_path / "evil", "robot_01", ca_from=r.run_dir / "zenoh" / "tls"))
-        assert kind == "error" and isinstance(value, zenoh.ZError), value
+        assert kind == "error" and isinstance(value, ConnectionError), value
         # 2. the same, trusting its own authority: the router's certificate is not from it
         kind, value = _open(r.endpoint, _pems(tmp_path / "evil", "robot_01"))
         assert kind == "error", value

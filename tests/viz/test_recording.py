@@ -5,15 +5,14 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tests.fleet.test_run import zenfleet
+from tests.viz.conftest import REPO, zenfleet
 from zenfleet.viz.rrd import read_recording, rerun_binary
+from zenfleet.viz.view import renderer_missing
 
-REPO = Path(__file__).resolve().parents[2]
 FAULTS = 'faults.schedule=[{tick = 20, action = "cut", target = "3-8"}, {tick = 30, action = "kill", target = "2"}]'
 
 
@@ -70,16 +69,10 @@ def test_figures_are_written_and_not_blank(twin_run):
         assert img.shape[0] > 300 and img.shape[1] > 300 and img.std() > 0.05, name
 
 
-def _renderer_missing() -> str | None:
-    if not any(Path(d).glob("*.json") for d in ("/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d")):
-        return "no Vulkan driver (install Mesa's mesa-vulkan-drivers: .ci/run does) for the headless viewer"
-    return None
-
-
 def test_a_screenshot_of_the_recording_is_not_blank(twin_run, tmp_path):
-    reason = _renderer_missing()
+    reason = renderer_missing()
     if reason:
-        pytest.skip(reason)
+        pytest.skip(f"the headless viewer cannot draw here: {reason}")
     import matplotlib.image as mpimg
 
     png = tmp_path / "shot.png"
@@ -115,14 +108,15 @@ def test_a_fleet_run_leaves_one_recording_from_every_process(tmp_path):
 @pytest.mark.slow
 def test_connect_streams_to_a_running_hub(tmp_path):
     from zenfleet.proc import free_port
-    from zenfleet.viz.rrd import grpc_url, stop
+    from zenfleet.viz.rrd import grpc_url, stop, wait_listening
 
     port = free_port()
     saved = tmp_path / "hub.rrd"
     hub = subprocess.Popen([rerun_binary(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
-                            "--save", str(saved)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            "--save", str(saved)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                            start_new_session=True)
     try:
+        assert wait_listening(hub, port, 60) is None  # --viz connect checks that something listens
         out = zenfleet("sim", "--seconds", "4", "--viz", "connect", grpc_url(port), "--out", str(tmp_path / "r"),
                        "--no-figures")
         assert out.returncode == 0, out.stderr
@@ -135,9 +129,9 @@ def test_connect_streams_to_a_running_hub(tmp_path):
 
 def test_bad_viz_options_fail_naming_the_key(tmp_path):
     out = zenfleet("sim", "--viz", "connect", "--runs-dir", str(tmp_path))
-    assert out.returncode == 2 and "'viz.url'" in out.stderr
+    assert out.returncode == 2 and "viz.url" in out.stderr and out.stderr.count("\n") == 1
     out = zenfleet("sim", "--viz", "hologram", "--runs-dir", str(tmp_path))
-    assert out.returncode == 2 and "'viz.mode'" in out.stderr
+    assert out.returncode == 2 and "viz.mode" in out.stderr and "hologram" in out.stderr
     assert shutil.which(rerun_binary())
 
 

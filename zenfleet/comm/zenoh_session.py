@@ -131,6 +131,8 @@ class Bus:
                     self._offer(Message("", b"", "link_up" if up else "link_down"))
 
         self._handles.append(self.session.info.declare_transport_events_listener(on_transport, history=True))
+        if self.session.info.routers_zid():  # connected now (the listener's history may come a moment later)
+            self.link_up.set()
 
     def watch_link(self) -> None:
         """From now on, this session's link to its router going down or up arrives as link_down / link_up."""

@@ -23,6 +23,7 @@ from zenfleet.run_record import RunRecord, cpu_flags, interrupt_on_sigterm, run_
 from zenfleet.sim import add_episode_args, resolve_config
 from zenfleet.topologies import build_topology
 from zenfleet.topologies.ids import RobotIdError, parse_ids
+from zenfleet.viz.session import VizPlan
 
 _ENDPOINT = re.compile(r"(tcp|tls)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):([0-9]{1,5})")
 
@@ -109,6 +110,7 @@ def main(argv: list[str] | None = None) -> int:
                 check_certificates(Path(args.certs), [*subjects(cfg.world.n_robots), ROUTER])
             except (OSError, ValueError) as exc:
                 raise ConfigError("--certs", str(exc)) from None
+        VizPlan.check(cfg)  # a viewer that cannot start fails before the run folder exists
     except ConfigError as exc:
         return report_config_error(parser.prog, exc)
     fresh_policy = cfg.policy.kind == "network" and not cfg.policy.path

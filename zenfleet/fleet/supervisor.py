@@ -20,7 +20,7 @@ from zenfleet.fault_injection.plan import dropped_robots
 from zenfleet.fleet.children import ChildFailed, Children, describe_exit, exit_status
 from zenfleet.run_record import METRICS, RunRecord
 from zenfleet.sim import print_summary
-from zenfleet.viz.session import VizPlan
+from zenfleet.viz.session import ViewerUnavailable, VizPlan
 
 ROUTER_RESTART_LIMIT = 3  # per run: a router that keeps dying is a failed run
 
@@ -129,6 +129,8 @@ class FleetSupervisor:
             status, error, code = "interrupted", "interrupted", 130
         except ChildFailed as exc:
             status, error, code = "failed", str(exc), 1
+        except ViewerUnavailable as exc:  # it went between the launcher's check and its start
+            status, error, code = "failed", str(exc), 2
         finally:
             signal.signal(signal.SIGINT, previous)
             signal.signal(signal.SIGHUP, previous_hup)
@@ -297,6 +299,8 @@ class FleetSupervisor:
             return
         try:
             out = self.viz.finish()
+            if self.viz.lost:
+                self.record.event("viewer_lost", self.progress.get("tick", 0), error=self.viz.lost)
             if out is not None:
                 self.record.event("recording_saved", self.progress.get("tick", 0), path=str(out))
         except (OSError, RuntimeError) as exc:

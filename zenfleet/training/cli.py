@@ -70,6 +70,9 @@ def main(argv: list[str] | None = None) -> int:
         cfg = resolve(args)
         if not args.resume:
             run_id, run_dir = run_location("train", cfg.seed, args.runs_dir, args.run_id, args.out)
+        from zenfleet.viz.session import VizPlan
+
+        VizPlan.check(cfg)  # a viewer that cannot start fails before the run folder exists
     except ConfigError as exc:
         return report_config_error(parser.prog, exc)
     from zenfleet.training.trainer import Trainer

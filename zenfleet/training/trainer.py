@@ -187,7 +187,7 @@ class Trainer:
     def _load_state(self) -> None:
         """Continue where the last save left off: weights, optimiser, counters, curves and random streams.
         The fleets start fresh episodes (a rollout in flight is not saved)."""
-        state = torch.load(self.path / STATE, weights_only=False)
+        state = torch.load(self.path / STATE, weights_only=True)  # plain data: a resume state runs no code
         self.policy.load_state_dict(state["policy"])
         self.critic.load_state_dict(state["critic"])
         self.opt.load_state_dict(state["optimizer"])

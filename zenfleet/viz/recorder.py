@@ -20,6 +20,8 @@ ticks (25 when saving, 5 when a viewer watches live)."""
 from __future__ import annotations
 
 import math
+import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -27,8 +29,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from zenfleet.config.schema import PALETTE, WorldConfig
+from zenfleet.viz import rrd
 
 APP_ID = "zenfleet"
+FLUSH_S, CLOSE_S = 3.0, 5.0  # at close, live: how long the last frames may take to reach a viewer
 ROBOT_COLOUR = (150, 170, 210)
 DELIVERED, DROPPED = (40, 170, 80), (220, 50, 50)
 
@@ -84,19 +88,33 @@ def default_blueprint(n_robots: int) -> rrb.Blueprint:
 
 
 class Recorder:
-    """One process's stream into the run's recording: saved to `save_path`, or sent to a viewer/hub at `url`."""
+    """One process's stream into the run's recording: saved to `save_path`, or sent to a viewer/hub at `url`.
+    Live, no call waits for the viewer: one that is gone, frozen or slow costs frames, never this process's
+    time (rerun's batcher sends in the background; only `close` waits, a bounded time)."""
 
     def __init__(self, run_id: str, n_robots: int, save_path: str | Path | None = None, url: str | None = None,
-                 send_properties: bool = False):
-        self.rec = rr.RecordingStream(APP_ID, recording_id=run_id, send_properties=send_properties)
+                 send_properties: bool = False, label: str = "viz"):
+        self.label = label
+        self.url = None if save_path is not None else url
         blueprint = default_blueprint(n_robots) if send_properties else None
         if save_path is not None:
+            self.rec = rr.RecordingStream(APP_ID, recording_id=run_id, send_properties=send_properties)
             Path(save_path).parent.mkdir(parents=True, exist_ok=True)
             self.rec.save(str(save_path), default_blueprint=blueprint)
         elif url is not None:
-            self.rec.connect_grpc(url, default_blueprint=blueprint)
+            # rerun's client would wait 5 s for a viewer that is not there, then buffer every frame for it
+            why = rrd.unreachable(url, timeout_s=1.0)
+            self.rec = rr.RecordingStream(APP_ID, recording_id=run_id, send_properties=send_properties,
+                                          default_enabled=why is None)
+            if why is None:
+                self.rec.connect_grpc(url, default_blueprint=blueprint)
+            else:
+                self._say(f"{why}: logging nothing to Rerun")
         else:
             raise ValueError("a Recorder needs a save path or a viewer URL")
+
+    def _say(self, text: str) -> None:
+        print(f"zenfleet {self.label}: {text}", file=sys.stderr, flush=True)
 
     def at(self, tick: int, sim_time_s: float) -> None:
         self.rec.set_time("tick", sequence=int(tick))
@@ -114,19 +132,48 @@ class Recorder:
         """Send what is buffered per tick (subclasses buffer)."""
 
     def flush(self) -> None:
+        """What is buffered, to rerun; saved: written through to the file. Live it goes out within rerun's flush
+        tick (0.2 s): an explicit flush would block this process, and every later log call, for as long as a
+        frozen viewer takes nothing."""
         self.flush_ticks()
-        self.rec.flush()
+        if self.url is None:
+            self.rec.flush()
 
     def close(self) -> None:
-        self.flush()
-        self.rec.disconnect()
+        self.flush_ticks()
+        if self.url is None:
+            self.rec.flush()
+            self.rec.disconnect()
+        elif self.rec.is_enabled():
+            self._close_live()
+
+    def _close_live(self) -> None:
+        """The last frames to the viewer, waiting at most CLOSE_S; what is not taken by then is dropped."""
+        problems: list[str] = []
+
+        def finish() -> None:
+            try:
+                self.rec.flush(timeout_sec=FLUSH_S)
+            except RuntimeError as exc:  # the connection is gone, or the viewer is too slow
+                problems.append(str(exc))
+            self.rec.disconnect()
+
+        closer = threading.Thread(target=finish, name="rerun-close", daemon=True)
+        closer.start()
+        closer.join(CLOSE_S)
+        if closer.is_alive():
+            # A frozen viewer: rerun's exit hook would flush again and wait for it forever.
+            rr.unregister_shutdown()
+            problems.append(f"it took nothing for {CLOSE_S:.0f} s")
+        if problems:
+            self._say(f"the Rerun viewer at {self.url} stopped taking frames ({problems[0]}): frames were dropped")
 
 
 class WorldRecorder(Recorder):
     """What the world server (or the twin) logs."""
 
     def __init__(self, run_id: str, cfg: WorldConfig, batch_ticks: int = 25, lidar_stride: int = 8, **kw):
-        super().__init__(run_id, cfg.n_robots, send_properties=True, **kw)
+        super().__init__(run_id, cfg.n_robots, send_properties=True, label="world", **kw)
         self.cfg = cfg
         self.batch_ticks = batch_ticks
         self.lidar_stride = lidar_stride
@@ -253,7 +300,7 @@ class RobotRecorder(Recorder):
     columns every batch_ticks ticks)."""
 
     def __init__(self, run_id: str, n_robots: int, robot: int, batch_ticks: int = 25, **kw):
-        super().__init__(run_id, n_robots, send_properties=False, **kw)
+        super().__init__(run_id, n_robots, send_properties=False, label=f"robot {robot}", **kw)
         self.robot = robot
         self.batch_ticks = batch_ticks
         self._received: list[tuple[int, float, int, int]] = []
@@ -281,7 +328,7 @@ class TrainingRecorder(Recorder):
     """Training curves (`zenfleet train --viz ...`): scalars on an `env_step` timeline under train/ and eval/."""
 
     def __init__(self, run_id: str, **kw):
-        super().__init__(run_id, 0, send_properties=False, **kw)
+        super().__init__(run_id, 0, send_properties=False, label="train", **kw)
 
     def log(self, env_steps: int, values: dict[str, float], prefix: str) -> None:
         self.rec.set_time("env_step", sequence=int(env_steps))

@@ -7,16 +7,47 @@ from pathlib import Path
 
 import numpy as np
 
+from zenfleet.config.errors import ConfigError
 from zenfleet.config.schema import Config
 from zenfleet.proc import free_port
 from zenfleet.viz import rrd
 from zenfleet.viz.recorder import RobotRecorder, WorldRecorder
 
+VIEWER_START_S = 30.0  # a cold viewer binary on a busy two-core machine takes a few seconds
+LOG = "logs/rerun.log"  # the spawned viewer's or hub's output, in the run folder
+
+
+class ViewerUnavailable(ConfigError):
+    """The viewer a run asked for cannot be reached; the one-line message names the --viz mode and a way out.
+    A ConfigError, so every command that checks its config first (VizPlan.check) reports it the same way."""
+
+    def __init__(self, message: str):
+        ValueError.__init__(self, message)
+        self.key, self.message = "--viz", message
+
+
+def viewer_problem(mode: str, url: str | None) -> str | None:
+    """Why the viewer of `--viz MODE [URL]` cannot be reached from here, as a one-line message naming --viz
+    (None: it can, as far as can be told before starting it)."""
+    if mode in ("spawn", "serve"):
+        try:
+            rrd.rerun_binary()
+        except FileNotFoundError as exc:
+            return f"--viz {mode}: {exc}; use --viz save"
+    if mode == "spawn" and (why := rrd.display_missing()):
+        return (f"--viz spawn: {why} for the Rerun viewer window; use --viz save (then `zenfleet view RUN` where "
+                "there is a display, or `zenfleet view RUN --web`), or --viz serve for the web viewer")
+    if mode == "connect" and (why := rrd.unreachable(url or "")):
+        return f"--viz connect: {why}; start a viewer there first (`rerun`), or use --viz spawn or --viz save"
+    return None
+
 
 class VizPlan:
     """A run's viz target. `save`: every process writes viz/<process>.rrd and `finish` merges them into
     recording.rrd (a single process writes recording.rrd itself); `spawn` starts a native viewer, `serve`
-    a gRPC hub with the web viewer (both on 127.0.0.1), `connect` uses the given URL: processes stream to it."""
+    a gRPC hub with the web viewer (both on 127.0.0.1), `connect` uses the given URL: processes stream to it.
+    A viewer that cannot start is an error before the run (`check`, `start`); one that goes away during the
+    run costs frames, never ticks, and `finish` says so (`lost`)."""
 
     def __init__(self, cfg: Config, run_dir: Path, single_process: bool = False):
         self.mode = cfg.viz.mode
@@ -24,21 +55,41 @@ class VizPlan:
         self.single = single_process
         self.url = cfg.viz.url or None
         self.proc = None
+        self.started = False
+        self.lost: str | None = None  # after finish: why the viewer stopped taking frames during the run
 
     @property
     def enabled(self) -> bool:
         return self.mode != "none"
 
+    @staticmethod
+    def check(cfg: Config) -> None:
+        """Before anything of the run exists (the config is enough): ViewerUnavailable where `--viz spawn` has no
+        display or no viewer binary, or nothing listens at the URL of `--viz connect`."""
+        if why := viewer_problem(cfg.viz.mode, cfg.viz.url):
+            raise ViewerUnavailable(why)
+
     def start(self) -> None:
-        if self.mode == "spawn":
-            port = free_port()
-            self.proc = rrd.start_viewer(port)
-            self.url = rrd.grpc_url(port)
-        elif self.mode == "serve":
-            port, web = free_port(), free_port()
-            self.proc = rrd.start_web_hub(port, web)
-            self.url = rrd.grpc_url(port)
+        """Start the viewer or hub the mode asks for and wait until it listens; ViewerUnavailable if it cannot."""
+        if why := viewer_problem(self.mode, self.url):
+            raise ViewerUnavailable(why)
+        self.started = self.mode not in ("spawn", "serve")
+        if self.started:
+            return
+        port, web, log = free_port(), free_port() if self.mode == "serve" else 0, self.run_dir / LOG
+        self.proc = rrd.start_viewer(port, log) if self.mode == "spawn" else rrd.start_web_hub(port, web, log)
+        why = rrd.wait_listening(self.proc, port, VIEWER_START_S)
+        if why is not None:
+            rrd.stop(self.proc)
+            detail = rrd.last_words(log)
+            raise ViewerUnavailable(f"--viz {self.mode}: the Rerun {self._what()} could not start: {why}"
+                                    f"{': ' + detail if detail else ''}; use --viz save")
+        self.url, self.started = rrd.grpc_url(port), True
+        if self.mode == "serve":
             print(f"zenfleet: Rerun web viewer at http://127.0.0.1:{web}/?url={self.url}", file=sys.stderr)
+
+    def _what(self) -> str:
+        return "viewer" if self.mode == "spawn" else "hub"
 
     def target(self, process: str) -> dict:
         """Keyword arguments for a Recorder of `process` (e.g. "world", "robot_03")."""
@@ -56,7 +107,9 @@ class VizPlan:
 
     def finish(self) -> Path | None:
         """After the run: one recording.rrd from the parts (save mode). Viewers and hubs are left running for
-        the user to look at."""
+        the user to look at; one that went away during the run is reported (printed, and kept in `lost`)."""
+        if self.started and self.mode in ("spawn", "serve", "connect"):
+            self._report_lost()
         if self.mode != "save" or self.single:
             return self.run_dir / rrd.RECORDING if self.mode == "save" else None
         parts = sorted((self.run_dir / rrd.PARTS).glob("*.rrd"))
@@ -66,6 +119,15 @@ class VizPlan:
             part.unlink()
         (self.run_dir / rrd.PARTS).rmdir()
         return out
+
+    def _report_lost(self) -> None:
+        if self.proc is not None and self.proc.poll() is not None:
+            self.lost = f"the Rerun {self._what()} exited (exit {self.proc.returncode})"
+        elif self.proc is None and self.url and rrd.unreachable(self.url):
+            self.lost = f"the Rerun viewer at {self.url} went away"
+        if self.lost:
+            print(f"zenfleet: --viz {self.mode}: {self.lost} during the run: the frames after that were dropped "
+                  "(the run went on without it)", file=sys.stderr)
 
 
 class WorldViz:
@@ -112,4 +174,4 @@ class WorldViz:
         self.rec.close()
 
 
-__all__ = ["RobotRecorder", "VizPlan", "WorldViz"]
+__all__ = ["RobotRecorder", "ViewerUnavailable", "VizPlan", "WorldViz"]
