@@ -65,6 +65,20 @@ def test_a_flood_on_one_key_is_dropped_and_counted_there_only(endpoint):
         assert rx.take_overflow() == {}  # taken: reset
 
 
+def test_drain_handles_at_most_its_limit_and_leaves_the_rest_queued(endpoint):
+    with Bus(client_config(endpoint)) as rx, Bus(client_config(endpoint)) as tx:
+        rx.subscribe("t/many")
+        _linked(rx, tx, "t/many")
+        for k in range(10):
+            tx.put("t/many", bytes([k]))
+        _until(lambda: rx.inbox.qsize() >= 10)
+        handled: list = []
+        rx.drain(1.0, handled.append, limit=3)
+        assert [m.payload for m in handled] == [b"\x00", b"\x01", b"\x02"]
+        rx.drain(1.0, handled.append)
+        assert len(handled) == 10
+
+
 def test_a_key_queue_is_bounded_in_bytes_too(endpoint):
     with Bus(client_config(endpoint), depth=1000, max_bytes=10_000) as rx, Bus(client_config(endpoint)) as tx:
         rx.subscribe("t/big")

@@ -34,7 +34,7 @@ def wait_for(predicate, timeout_s: float, what: str, proc: subprocess.Popen | No
     deadline = time.monotonic() + timeout_s
     while not predicate():
         if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"launcher exited ({proc.returncode}) while waiting for {what}")
+            raise AssertionError(f"the process exited ({proc.returncode}) while waiting for {what}")
         assert time.monotonic() < deadline, f"timed out waiting for {what}"
         time.sleep(0.05)
 

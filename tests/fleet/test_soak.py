@@ -48,9 +48,10 @@ def _fleet_processes(root: Path) -> list[int]:
 
 
 def _world_peak_rss_mb(run: Path) -> float:
-    for line in (run / "logs" / "world.log").read_text().splitlines():
-        if line.startswith("RESOURCES"):
-            return json.loads(line.split(" ", 1)[1])["peak_rss_mb"]
+    text = (run / "logs" / "world.log").read_text()
+    at = text.find("RESOURCES {")
+    if at >= 0:  # the launcher copies the world's stdout lines into the same log: read the object alone
+        return json.JSONDecoder().raw_decode(text, at + len("RESOURCES "))[0]["peak_rss_mb"]
     raise AssertionError(f"no RESOURCES line in {run / 'logs' / 'world.log'}")
 
 

@@ -6,13 +6,13 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
+from tests.fleet.fleet_helpers import wait_for  # noqa: F401  # the viz tests' too
 from zenfleet.proc import free_port
 from zenfleet.viz.rrd import grpc_url, rerun_binary, wait_listening
 
@@ -28,16 +28,6 @@ def zenfleet(*args: str, env: dict | None = None, timeout: float = 300) -> subpr
 def headless_env(**extra: str) -> dict[str, str]:
     """This environment without a display (whatever the machine has), plus `extra`."""
     return {k: v for k, v in os.environ.items() if k not in NO_DISPLAY} | extra
-
-
-def wait_for(predicate, timeout_s: float, what: str, proc: subprocess.Popen | None = None) -> None:
-    """Poll `predicate` until true; fail on the deadline or when `proc` exits first."""
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"the process exited ({proc.returncode}) while waiting for {what}")
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.05)
 
 
 def kill_group(proc: subprocess.Popen) -> None:

@@ -100,6 +100,7 @@ class Message(NamedTuple):
 # other keys. Liveliness and link events share the queue under their own keys.
 QUEUE_DEPTH = 64
 QUEUE_BYTES = 8 * 1024 * 1024
+MAX_PER_DRAIN = 256  # messages handled per Bus.drain
 MAX_QUEUED_KEYS = 4096  # distinct keys with samples waiting (the ACL bounds them far lower)
 
 
@@ -198,6 +199,15 @@ class Bus:
                 pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
                 self._publishers[key] = pub
         pub.put(payload)
+
+    def drain(self, timeout_s: float, handle, limit: int = MAX_PER_DRAIN) -> None:
+        """`handle` whatever arrives within timeout_s (at least one message if any comes), at most `limit`
+        messages: bounded, so that a flood cannot keep the caller's loop in here."""
+        for k in range(limit):
+            m = self.get(timeout_s if k == 0 else 0.0)
+            if m is None:
+                return
+            handle(m)
 
     def get(self, timeout_s: float) -> Message | None:
         try:

@@ -49,7 +49,6 @@ from zenfleet.world_server.frame import SensorFrame
 WORLD_GRACE_S = 1.0  # the world's token may blink while this robot's own link reconnects
 LINK_RACE_S = 0.2  # a neighbour's token gone this shortly before our link went down went with the link
 REALTIME_AHEAD_S = 5.0  # real time: how far ahead of this robot a neighbour's message may be and still be kept
-MAX_PER_PUMP = 256  # messages handled per wait, at most
 MAX_PENDING_SENSORS = 64  # sensor bundles ahead of this robot's tick
 ACTED_KEPT = 1024  # ticks of "who acted" kept (longer than any delay a fault may impose)
 
@@ -133,14 +132,7 @@ class RobotProcess:
     # --- messages --------------------------------------------------------------------------------------
 
     def _pump(self, timeout_s: float) -> None:
-        m = self.bus.get(timeout_s)
-        for _ in range(MAX_PER_PUMP):  # bounded: a flood cannot keep the tick loop in here
-            if m is None:
-                return
-            self._handle(m)
-            m = self.bus.get(0.0)
-        if m is not None:  # taken already: handled, not lost
-            self._handle(m)
+        self.bus.drain(timeout_s, self._handle)
 
     def _handle(self, m) -> None:
         if m.kind in ("link_up", "link_down"):

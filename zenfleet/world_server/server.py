@@ -53,7 +53,6 @@ _NO_REPORT = RobotReport(-1, -1, np.zeros(0, np.float32), np.zeros((0, 4), np.in
 
 
 
-MAX_PER_PUMP = 256  # messages handled per wait, at most
 LINK_RACE_S = 0.05  # a token gone this shortly before our link went down went with the link
 
 
@@ -124,15 +123,7 @@ class WorldServer:
 
     def _pump(self, timeout_s: float) -> None:
         """Handle whatever arrives within timeout_s (at least one message if any comes)."""
-        m = self.bus.get(timeout_s)
-        for _ in range(MAX_PER_PUMP):  # bounded: a flood cannot keep the tick loop in here
-            if m is None:
-                break
-            self._handle(m)
-            m = self.bus.get(0.0)
-        else:
-            if m is not None:  # taken already: handled, not lost
-                self._handle(m)
+        self.bus.drain(timeout_s, self._handle)
         self._settle_losses()
 
     def _handle(self, m) -> None:
@@ -173,9 +164,11 @@ class WorldServer:
         self.invalid[reason] = self.invalid.get(reason, 0) + 1
 
     def _liveliness(self, robot: int, alive: bool) -> None:
-        if self.gap is not None:  # our own link to the router is down or just back: tokens say nothing yet
+        if self.gap is not None:  # our own link to the router is down or just back: a gone token says nothing
             if alive:
                 self.gap.awaited.discard(robot)
+                if not self.alive[robot]:  # lost before the gap (or a loss misread): back now
+                    self._set_alive(robot, True)
             return
         if not alive and self.alive[robot] and self.started_wall is not None:
             # Zenoh reports our own link going down after or before the tokens it takes with it: a loss
