@@ -91,8 +91,11 @@ def check(script: Path, timeout_s: float) -> str | None:
     # Its own process group, so that a timeout can stop the bench and everything it started; output to files,
     # not pipes, which a process left behind would hold open.
     with tempfile.TemporaryFile("w+") as out_f, tempfile.TemporaryFile("w+") as err_f:
+        # SIGINT back to its default: a shell that starts this in the background ignores it, the bench would
+        # inherit that, and a Ctrl-C from stop() would then do nothing.
         proc = subprocess.Popen([sys.executable, str(script), "--quick"], cwd=script.parent.parent,
-                                stdout=out_f, stderr=err_f, start_new_session=True)
+                                stdout=out_f, stderr=err_f, start_new_session=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         try:
             proc.wait(timeout_s)
             problem = None

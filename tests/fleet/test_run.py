@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.fleet.fleet_helpers import LONG_RUN, REPO, Launch, alive, finish, tick, wait_for, zenfleet
+from tests.fleet.fleet_helpers import LONG_RUN, REPO, Launch, alive, events, finish, tick, wait_for, zenfleet
 
 
 def test_run_writes_the_run_folder_and_audit_trail(tmp_path):
@@ -100,7 +100,9 @@ def test_robots_leave_within_2_s_when_the_world_disappears(tmp_path):
         elapsed = time.monotonic() - killed
         code, manifest = finish(launch)
     assert elapsed < 2.0, elapsed
-    assert code != 0 and manifest["status"] == "failed"
+    assert code != 0 and manifest["status"] == "failed" and "world server killed by SIGKILL" in manifest["error"]
+    [exited] = [e for e in events(launch.run) if e["kind"] == "process_exited" and e["process"] == "world"]
+    assert exited["signal"] == "SIGKILL" and exited["pid"] == pids["world"]
     for i in range(3):
         assert "the world is gone" in (launch.run / "logs" / f"robot_0{i}.log").read_text()
 

@@ -162,7 +162,7 @@ class FleetSupervisor:
                 raise KeyboardInterrupt
             self._relay(self.children.poll_lines(0.01), started)  # short: fault requests are served here too
             self._process_faults()
-            self._check_exits()
+            self._check_exits(started)
         for _ in range(3):  # the world's last lines
             self._relay(self.children.poll_lines(0.05), started)
         if not self.quiet and sys.stderr.isatty():
@@ -186,11 +186,15 @@ class FleetSupervisor:
             elif line.startswith("ENDED"):
                 self.world_ended = True
 
-    def _check_exits(self) -> None:
-        for child in self.children.exited():
-            if child.name == "world":
-                continue  # _watch's loop ends on it
+    def _check_exits(self, started: float) -> None:
+        exited = [c for c in self.children.exited() if c.name != "world"]  # _watch's loop ends on the world
+        if exited and not self.world_ended:
+            # The world prints ENDED before it lets the robots go: read what it has said before judging.
+            self._relay(self.children.poll_lines(0.0), started)
+        for child in exited:
             if child.name.startswith("robot_") and self.world_ended:
+                if child.proc.returncode != 0:  # after the end of run: recorded, the run stands
+                    self._exited(child, "after the end of run")
                 child.expected_exit = True  # robots leave once the world says the run is done
                 continue
             self._exited(child)
