@@ -110,6 +110,7 @@ class WorldServer:
         self.started_wall: float | None = None
         self.gap: LinkGap | None = None
         self.link_gaps = 0
+        self.killing: set[int] = set()  # robots whose kill this world asked for (their loss is no link's)
         self.pending_loss: dict[int, float] = {}  # robot -> when its token went (a loss not yet settled)
         self.timing = {"publish_s": 0.0, "wait_s": 0.0, "step_s": 0.0}
 
@@ -170,7 +171,9 @@ class WorldServer:
                 if not self.alive[robot]:  # lost before the gap (or a loss misread): back now
                     self._set_alive(robot, True)
             return
-        if not alive and self.alive[robot] and self.started_wall is not None:
+        if not alive and robot in self.killing and self.bus.connected:  # the loss we asked for: no doubt
+            self.killing.discard(robot)
+        elif not alive and self.alive[robot] and self.started_wall is not None:
             # Zenoh reports our own link going down after or before the tokens it takes with it: a loss
             # counts once LINK_RACE_S has passed without the link going (_settle_losses).
             self.pending_loss.setdefault(robot, time.monotonic())
@@ -271,6 +274,8 @@ class WorldServer:
             # Nothing to revive: a running robot, or one not in the run (dropped out); the launcher refuses too.
             self._event("robot_fault_refused", tick, action=fault.action, robot=r)
             return False, {"error": f"robot {r} is {'running' if self.alive[r] else 'not in this run'}"}
+        if fault.action == "kill":
+            self.killing.add(r)
         sent = time.monotonic()
         self.bus.put(keys.world(self.run_id, "process"), json.dumps(
             {"seq": seq, "action": fault.action, "robot": r, "args": list(fault.args), "tick": tick}).encode())
