@@ -6,6 +6,7 @@ import ctypes
 import json
 import os
 import resource
+import signal
 import socket
 import sys
 
@@ -75,6 +76,31 @@ def die_with_supervisor(sig: int) -> int | None:
     return int(supervisor)
 
 
-def supervisor_gone(supervisor: int | None) -> bool:
-    """Whether the launcher this process was started by has died (this process was re-parented)."""
-    return supervisor is not None and os.getppid() != supervisor
+# The world's tie to its launcher: a signal of its own, so that it knows the launcher died (the kernel may send
+# it once per launcher thread as they die, and the launcher may still be its parent at the first).
+LAUNCHER_LOST = signal.SIGUSR1
+
+
+class Stop(BaseException):
+    """A signal to stop: end now, writing what there is. Not an Exception: a broad `except Exception`
+    (message decoding) must not eat it."""
+
+
+class StopSignals:
+    """The signals that stop a fleet process. The first raises Stop in the main thread; later ones are ignored,
+    so that a second cannot break the clean-up the first started. `signal` stays set: loops call `check()`,
+    which raises again, should the first raise have landed in a binding that swallowed it."""
+
+    def __init__(self, signals: list[int]):
+        self.signal: int | None = None
+        for sig in signals:
+            signal.signal(sig, self._handle)
+
+    def _handle(self, signum, frame) -> None:
+        if self.signal is None:
+            self.signal = signum
+            raise Stop(f"signal {signal.Signals(signum).name}")
+
+    def check(self) -> None:
+        if self.signal is not None:
+            raise Stop(f"signal {signal.Signals(self.signal).name}")

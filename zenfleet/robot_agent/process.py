@@ -14,6 +14,7 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -39,7 +40,7 @@ from zenfleet.config import Config, ConfigError, load_config
 from zenfleet.fault_injection.links import LinkFaults
 from zenfleet.fault_injection.plan import build_timeline, dropped_robots
 from zenfleet.fault_injection.state import FaultTimeline
-from zenfleet.proc import die_with_supervisor, name_process, report_resources
+from zenfleet.proc import Stop, StopSignals, die_with_supervisor, name_process, report_resources
 from zenfleet.robot_agent.brain import RobotBrains
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
 from zenfleet.topologies import build_topology
@@ -51,10 +52,6 @@ LINK_RACE_S = 0.2  # a neighbour's token gone this shortly before our link went 
 REALTIME_AHEAD_S = 5.0  # real time: how far ahead of this robot a neighbour's message may be and still be kept
 MAX_PENDING_SENSORS = 64  # sensor bundles ahead of this robot's tick
 ACTED_KEPT = 1024  # ticks of "who acted" kept (longer than any delay a fault may impose)
-
-
-class Stop(BaseException):  # not Exception: a broad `except Exception` (message decoding) must not eat it
-    pass
 
 
 class RobotProcess:
@@ -96,6 +93,7 @@ class RobotProcess:
         self.done = False
         self.late_messages = 0
         self.timing = {"ticks": 0, "wait_s": 0.0, "work_s": 0.0, "cpu_s": 0.0}
+        self.check_stop: Callable[[], None] = lambda: None  # raises Stop once a stop signal came (main sets it)
         self.viz = None
         self.viz_logged = False
         if viz_target is not None:
@@ -132,6 +130,7 @@ class RobotProcess:
     # --- messages --------------------------------------------------------------------------------------
 
     def _pump(self, timeout_s: float) -> None:
+        self.check_stop()
         self.bus.drain(timeout_s, self._handle)
 
     def _handle(self, m) -> None:
@@ -397,11 +396,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"zenfleet robot: {exc}", file=sys.stderr)
         return 2
 
-    def stop(signum, frame):
-        raise Stop(f"signal {signum}")
-
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
+    stops = StopSignals([signal.SIGTERM, signal.SIGINT])
     try:
         robot = RobotProcess(cfg, args.id, creds, args.connect, args.backend or cfg.fleet.backend,
                              recorder_kwargs(args.viz_save, args.viz_url))
@@ -411,6 +406,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConnectionError as exc:
         print(f"zenfleet robot: {exc}", file=sys.stderr)
         return 1
+    robot.check_stop = stops.check
     print(f"READY robot {args.id}", flush=True)
     try:
         robot.run()

@@ -14,8 +14,8 @@ import json
 import signal
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 
@@ -41,29 +41,17 @@ from zenfleet.fault_injection.coordinator import FaultCoordinator
 from zenfleet.fault_injection.links import LinkFaults
 from zenfleet.fault_injection.plan import dropped_robots
 from zenfleet.metrics import fleet_metrics, timeline_row
-from zenfleet.proc import die_with_supervisor, name_process, report_resources, supervisor_gone
+from zenfleet.proc import LAUNCHER_LOST, Stop, StopSignals, die_with_supervisor, name_process, report_resources
 from zenfleet.run_record import METRICS_EVERY_TICKS, RunFiles, _jsonable, mark_manifest
 from zenfleet.topologies import build_topology
 from zenfleet.viz import recorder_kwargs
 from zenfleet.world_server.frame import SensorFrame
+from zenfleet.world_server.presence import Presence
 from zenfleet.world_server.world import World
 
 STOP = int(Action.STOP)
 _NO_REPORT = RobotReport(-1, -1, np.zeros(0, np.float32), np.zeros((0, 4), np.int64), np.zeros((0, 2), np.int64))
 
-
-
-LINK_RACE_S = 0.05  # a token gone this shortly before our link went down went with the link
-
-
-class LinkGap(NamedTuple):
-    down_at: float
-    up_at: float | None
-    awaited: set[int]  # robots alive before the gap, not yet seen again
-
-
-class Stop(BaseException):  # not Exception: a broad `except Exception` (message decoding) must not eat it
-    """SIGTERM / SIGINT: end the run now, writing what there is."""
 
 
 class WorldServer:
@@ -87,8 +75,11 @@ class WorldServer:
 
             self.viz = WorldViz(cfg, creds["run"], viz_target, self.world.ground_truth_map, self.world.grid)
         self.acted: frozenset[int] = frozenset()
-        # Lost at some point (killed, or its link dropped): its side of the ledger is incomplete.
-        self.restarted = np.zeros(self.n, dtype=bool)
+        self.presence = Presence(self.n, cfg.fleet.startup_timeout_s,
+                                 lambda kind, **fields: self._event(kind, max(self.world.tick, 0), **fields))
+        # The same arrays, updated in place: who is present, was ever, and lost at some point.
+        self.alive, self.ever_alive, self.restarted = (self.presence.alive, self.presence.ever_alive,
+                                                       self.presence.restarted)
         self.files = RunFiles(run_dir)
         self.bus = Bus(client_config_for(creds, connect,
                                          max_message_bytes=MessageLimits.of_run(cfg).max_message_bytes))
@@ -101,18 +92,13 @@ class WorldServer:
         self.bus.subscribe(keys.control(self.run_id))
         self.bus.watch_alive(keys.alive(self.run_id, "*"))
         self.bus.declare_alive(keys.alive(self.run_id, "world"))
-        self.alive = np.zeros(self.n, dtype=bool)
-        self.ever_alive = np.zeros(self.n, dtype=bool)
         self.actions: dict[int, ActionCommand] = {}
         self.reports: dict[int, RobotReport] = {}
         self.invalid: dict[str, int] = {}
         self.misses = np.zeros(self.n, dtype=np.int64)
         self.started_wall: float | None = None
-        self.gap: LinkGap | None = None
-        self.link_gaps = 0
-        self.killing: set[int] = set()  # robots whose kill this world asked for (their loss is no link's)
-        self.pending_loss: dict[int, float] = {}  # robot -> when its token went (a loss not yet settled)
         self.timing = {"publish_s": 0.0, "wait_s": 0.0, "step_s": 0.0}
+        self.check_stop: Callable[[], None] = lambda: None  # raises Stop once a stop signal came (main sets it)
 
     def _event(self, kind: str, tick: int, **fields) -> None:
         """events.jsonl, and the Rerun recording when there is one."""
@@ -124,12 +110,13 @@ class WorldServer:
 
     def _pump(self, timeout_s: float) -> None:
         """Handle whatever arrives within timeout_s (at least one message if any comes)."""
+        self.check_stop()
         self.bus.drain(timeout_s, self._handle)
-        self._settle_losses()
+        self.presence.settle()
 
     def _handle(self, m) -> None:
         if m.kind in ("link_up", "link_down"):
-            self._link(m.kind == "link_up")
+            self.presence.link(m.kind == "link_up")
             return
         key = keys.parse(self.run_id, m.key)
         if key is None:
@@ -137,7 +124,7 @@ class WorldServer:
         robot = key.robot
         if m.kind in ("alive", "gone"):
             if key.kind == "alive" and robot is not None and robot < self.n and self.expected[robot]:
-                self._liveliness(robot, m.kind == "alive")
+                self.presence.token(robot, m.kind == "alive", self.bus.connected)
             return
         if key.kind == "control":
             self._control(m.payload)
@@ -163,75 +150,6 @@ class WorldServer:
 
     def _invalid(self, reason: str) -> None:
         self.invalid[reason] = self.invalid.get(reason, 0) + 1
-
-    def _liveliness(self, robot: int, alive: bool) -> None:
-        if self.gap is not None:  # our own link to the router is down or just back: a gone token says nothing
-            if alive:
-                self.gap.awaited.discard(robot)
-                if not self.alive[robot]:  # lost before the gap (or a loss misread): back now
-                    self._set_alive(robot, True)
-            return
-        if not alive and robot in self.killing and self.bus.connected:  # the loss we asked for: no doubt
-            self.killing.discard(robot)
-        elif not alive and self.alive[robot] and self.started_wall is not None:
-            # Zenoh reports our own link going down after or before the tokens it takes with it: a loss
-            # counts once LINK_RACE_S has passed without the link going (_settle_losses).
-            self.pending_loss.setdefault(robot, time.monotonic())
-            return
-        self.pending_loss.pop(robot, None)
-        self._set_alive(robot, alive)
-
-    def _settle_losses(self) -> None:
-        now = time.monotonic()
-        for robot, at in list(self.pending_loss.items()):
-            if now - at >= LINK_RACE_S:
-                del self.pending_loss[robot]
-                self._set_alive(robot, False)
-
-    def _set_alive(self, robot: int, alive: bool) -> None:
-        was = self.alive[robot]
-        self.alive[robot] = alive
-        self.ever_alive[robot] |= alive
-        if self.started_wall is not None and was != alive:
-            self._event("robot_lost" if was else "robot_back", max(self.world.tick, 0), robot=robot,
-                        t_mono=time.monotonic())
-            # Messages in flight while its link was down were lost in transport, unaccountably.
-            self.restarted[robot] |= bool(was)
-
-    def _link(self, up: bool) -> None:
-        """This process's connection to the router went down (every token then looks gone) or came back. Down,
-        the run pauses (lockstep); back, it waits for the robots it had to show their tokens again: those
-        that do not within fleet.startup_timeout_s are lost. Messages lost in the gap are counted in the
-        ledger (lost in flight, see metrics)."""
-        now, tick = time.monotonic(), max(self.world.tick, 0)
-        if not up:
-            self.link_gaps += 1
-            self.pending_loss.clear()  # those tokens went with the link, not with their robots
-            self.gap = LinkGap(now, None, set())
-            self._event("router_link_lost", tick, t_mono=now)
-            return
-        if self.gap is None:
-            return
-        self.gap = LinkGap(self.gap.down_at, now, {int(r) for r in np.flatnonzero(self.alive)})
-        self._event("router_link_back", tick, gap_s=round(now - self.gap.down_at, 3), t_mono=now)
-
-    def _in_gap(self) -> bool:
-        """Whether the run waits on the router link (down, or back with robots not yet seen again)."""
-        gap = self.gap
-        if gap is None:
-            return False
-        now = time.monotonic()
-        limit = self.cfg.fleet.startup_timeout_s
-        if gap.up_at is None:
-            if now - gap.down_at > 2 * limit:
-                raise TimeoutError(f"no router for {2 * limit:.0f} s")
-            return True
-        if gap.awaited and now - gap.up_at < limit:
-            return True
-        self.gap = None
-        for r in sorted(gap.awaited):  # gone in the gap: lost for good
-            self._liveliness(r, False)
-        return False
 
     def _control(self, payload: bytes) -> None:
         msg = decode_control(payload)
@@ -275,7 +193,7 @@ class WorldServer:
             self._event("robot_fault_refused", tick, action=fault.action, robot=r)
             return False, {"error": f"robot {r} is {'running' if self.alive[r] else 'not in this run'}"}
         if fault.action == "kill":
-            self.killing.add(r)
+            self.presence.killing.add(r)
         sent = time.monotonic()
         self.bus.put(keys.world(self.run_id, "process"), json.dumps(
             {"seq": seq, "action": fault.action, "robot": r, "args": list(fault.args), "tick": tick}).encode())
@@ -318,6 +236,7 @@ class WorldServer:
         cfg = self.cfg
         frame = self.world.reset(cfg.seed)
         self.started_wall = time.perf_counter()
+        self.presence.started = True
         print(f"STARTED {json.dumps({'tick': 0})}", flush=True)
         self._event("episode_started", 0, seed=cfg.seed, topology=self.topology.name, mode=cfg.fleet.mode,
                          robot_poses=self.world.robot_poses(), box_poses=self.world.box_poses())
@@ -369,7 +288,7 @@ class WorldServer:
         start = time.monotonic()
         resend_at = start + fleet.resend_s
         while True:
-            if self._in_gap():  # the router is away: neither a timeout nor a missing action counts
+            if self.presence.in_gap():  # the router is away: neither a timeout nor a missing action counts
                 self._pump(0.02)
                 start = resend_at = time.monotonic()
                 continue
@@ -451,7 +370,7 @@ class WorldServer:
             "missed_deadlines": int(self.misses.sum()), "missed_ticks_per_robot": self.misses.tolist(),
             "terminated": bool(self.world.delivered.all()), "reports_missing": waiting(),
             "invalid_at_world": dict(self.invalid),
-            "router_link_gaps": self.link_gaps,
+            "router_link_gaps": self.presence.link_gaps,
             "queue_overflow_at_world": dict(self.bus.overflow),
             "world_ms_per_tick": {k.removesuffix("_s"): round(v / max(self.world.tick, 1) * 1e3, 4)
                                   for k, v in self.timing.items()},
@@ -501,7 +420,7 @@ class WorldServer:
         # of its side of the ledger: links touching it cannot be checked, the others must balance.
         complete = reported & ~self.restarted
         checkable = complete[:, None] & complete[None, :]
-        if self.link_gaps:  # the router was away: what it never forwarded was lost in flight, counted so
+        if self.presence.link_gaps:  # the router was away: what it never forwarded was lost in flight, counted so
             ledger.account_lost_in_flight(checkable)
         out = fleet_metrics(
             self.cfg, tick=self.world.tick, seed=self.cfg.seed, topology=self.topology.name,
@@ -538,7 +457,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--viz-url", metavar="URL", help="stream to a Rerun viewer or hub at URL")
     args = parser.parse_args(argv)
     name_process("zf-world")
-    supervisor = die_with_supervisor(signal.SIGTERM)  # SIGTERM: the world still writes what it has
+    supervisor = die_with_supervisor(LAUNCHER_LOST)  # a signal of its own: the world writes what it has, and why
     try:
         cfg = load_config(args.config)
         creds = read_credentials(args.credentials)
@@ -548,16 +467,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"zenfleet world: {exc}", file=sys.stderr)
         return 2
 
-    def stop(signum, frame):
-        raise Stop(f"signal {signum}")
-
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
+    stops = StopSignals([signal.SIGTERM, signal.SIGINT, LAUNCHER_LOST])
     try:
         server = WorldServer(cfg, creds, Path(args.run_dir), args.connect, recorder_kwargs(args.viz_save, args.viz_url))
     except ConnectionError as exc:
         print(f"zenfleet world: {exc}", file=sys.stderr)
         return 1
+    server.check_stop = stops.check
     print("READY world", flush=True)
     try:
         server.wait_for_robots()
@@ -570,7 +486,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     except Stop:
         server.files.write_metrics(server._partial_metrics() | {"interrupted": True})
-        if supervisor_gone(supervisor):  # nobody else is left to say what happened
+        if stops.signal == LAUNCHER_LOST:  # nobody else is left to say what happened
             server._event("launcher_lost", max(server.world.tick, 0), launcher_pid=supervisor)
             mark_manifest(Path(args.run_dir), status="failed", error="the launcher died during the run")
         return 130
