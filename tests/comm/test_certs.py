@@ -84,3 +84,11 @@ def test_the_tls_acl_matches_certificate_common_names():
     assert acl["rules"] == plain["rules"] and acl["policies"] == plain["policies"]
     with pytest.raises(ValueError):
         compile_acl("r1", graphs.ring(4), "kerberos")
+
+
+def test_an_authority_for_the_longest_run_id_is_made(tmp_path):
+    """Run ids go to 64 characters, a common name only to 64 in all: the run stays whole in the organisation."""
+    run = "r" * 64
+    create_authority(tmp_path, run)
+    assert len(common_name(tmp_path / "ca.pem")) == 64
+    assert run in x509.load_pem_x509_certificate((tmp_path / "ca.pem").read_bytes()).subject.rfc4514_string()

@@ -63,7 +63,7 @@ def create_authority(directory: Path, run: str) -> tuple[ec.EllipticCurvePrivate
     """ca.pem and ca.key (0600) in `directory`: a self-signed CA for this run only."""
     key = ec.generate_private_key(ec.SECP256R1())
     now = datetime.datetime.now(datetime.UTC)
-    name = _name(f"zenfleet CA {run}", run)
+    name = _name(f"zenfleet CA {run}"[:64], run)  # a common name has at most 64 characters; O keeps the run
     cert = (x509.CertificateBuilder().subject_name(name).issuer_name(name).public_key(key.public_key())
             .serial_number(x509.random_serial_number()).not_valid_before(now - datetime.timedelta(minutes=5))
             .not_valid_after(now + datetime.timedelta(days=VALID_DAYS))
