@@ -84,6 +84,7 @@ class RobotProcess:
         self.link_down_since: float | None = None  # our link to the router is down (since)
         self.neighbour_gone_at: dict[int, float] = {}
         self.first_tick: int | None = None  # the first tick this process saw: nothing before it can arrive
+        self.newest_tick = -1  # the newest tick the world sent this robot sensors for
         self.routed: set[int] | None = None  # after a lost link: neighbours heard from since (None: all)
         # (tick, sender) -> (payload, message, due): due is a tick in lockstep, a wall time in real time
         self.buffer: dict[tuple[int, int], tuple[bytes, RobotMessage, float]] = {}
@@ -163,7 +164,9 @@ class RobotProcess:
             bundle = decode_sensors(m.payload, self.i, self.cfg.world.lidar.n_beams, len(self.cfg.world.goal_zones))
             if isinstance(bundle, Rejected):
                 print(f"robot {self.i}: rejected sensors ({bundle.reason})", file=sys.stderr)
-            elif bundle.tick == self.last_tick and self.last_action is not None:
+                return
+            self.newest_tick = max(self.newest_tick, bundle.tick)
+            if bundle.tick == self.last_tick and self.last_action is not None:
                 self.bus.put(keys.action(self.run_id, self.i), self.last_action)  # the world asked again
             elif bundle.tick > self.last_tick and len(self.pending_sensors) < MAX_PENDING_SENSORS:
                 self.pending_sensors.append(bundle)
@@ -207,10 +210,16 @@ class RobotProcess:
 
     def _in_window(self, tick: int) -> bool:
         """Message ticks this robot can still merge: from the oldest a delay fault may hold back (older ones
-        are merged late) to the next tick (a neighbour one tick ahead; in real time, a few seconds ahead)."""
+        are merged late) to one past the newest tick it has sensed or been sent (in real time, a few seconds
+        past). A fresh process (a respawned robot) knows no tick yet: it keeps what comes, up to a buffer's
+        worth."""
         ahead = 1 if self.cfg.fleet.mode == "lockstep" else 1 + int(REALTIME_AHEAD_S / self.cfg.world.ctrl_dt_s)
         longest = max(s.delay + s.jitter for s in self.faults.timeline.states)
-        return self.last_tick - 2 - longest <= tick <= self.last_tick + ahead
+        if tick < self.last_tick - 2 - longest:
+            return False
+        if self.newest_tick < 0:
+            return len(self.buffer) < len(self.senders) * (longest + 4)
+        return tick <= self.newest_tick + ahead
 
     def _link(self, up: bool) -> None:
         """This robot's connection to the router went down or came back (a router restart). Down: every token
