@@ -1,10 +1,29 @@
-"""Shared fixtures: configs built through the real loader (so every test config is validated)."""
+"""Shared fixtures: configs built through the real loader (so every test config is validated), and the
+`zenfleet` command in a child process."""
 
 from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
 from zenfleet.config import load_config
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run_zenfleet(*args: str, env: dict | None = None, timeout: float = 300) -> subprocess.CompletedProcess:
+    """`python -m zenfleet ARGS` from the repository root, its output captured."""
+    return subprocess.run([sys.executable, "-m", "zenfleet", *args], capture_output=True, text=True, cwd=REPO,
+                          timeout=timeout, env=env)
+
+
+@pytest.fixture
+def zenfleet_cli():
+    """run_zenfleet, for tests outside the packages whose helpers import it."""
+    return run_zenfleet
 
 
 def make_config(*overrides: str):

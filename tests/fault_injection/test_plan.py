@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.conftest import make_config
 from zenfleet.config import ConfigError, load_config
 from zenfleet.fault_injection.plan import build_timeline, dropped_robots, robot_faults
 
@@ -57,7 +56,7 @@ args = [0.3]
 ])
 def test_bad_faults_name_the_key(overrides, key):
     with pytest.raises(ConfigError) as info:
-        make_config(*overrides)
+        load_config(None, list(overrides))
     assert info.value.key == key
 
 

@@ -11,12 +11,10 @@ import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[2]
+from tests.conftest import REPO, run_zenfleet
 
+zenfleet = run_zenfleet  # the fleet tests' name for it
 
-def zenfleet(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "zenfleet", *args], capture_output=True, text=True, cwd=REPO,
-                          timeout=timeout)
 
 
 def alive(pid: int) -> bool:

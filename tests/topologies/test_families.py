@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.conftest import make_config
+from zenfleet.config import load_config
 from zenfleet.topologies import build_topology, graphs
 
 
@@ -27,7 +27,7 @@ def test_the_paper_mh_is_unchanged_with_one_bridge():
 
 
 def test_mh_dropout_moves_each_lost_bridge_to_its_nearest_survivor():
-    topo = build_topology(make_config("topology.bridges=2").topology, 10)
+    topo = build_topology(load_config(None, ["topology.bridges=2"]).topology, 10)
     alive = np.ones(10, dtype=bool)
     alive[[3, 7]] = False  # bridge carriers 3 (of 3-8) and 7 (of 2-7)
     after = topo.after_dropout(alive, "preserve")
@@ -46,7 +46,7 @@ def test_random_geometric_graph_is_seeded_and_near_its_mean_degree():
 
 
 def test_rgg_topology_from_config_and_its_dropout_is_removal():
-    cfg = make_config('topology.name="rgg"', "topology.rgg_degree=3.0", "topology.rgg_seed=7").topology
+    cfg = load_config(None, ['topology.name="rgg"', "topology.rgg_degree=3.0", "topology.rgg_seed=7"]).topology
     topo = build_topology(cfg, 20)
     assert topo.name == "rgg" and (topo.adjacency == graphs.random_geometric_graph(20, 3.0, 7)[0]).all()
     alive = np.ones(20, dtype=bool)
@@ -60,5 +60,5 @@ def test_bad_family_parameters_name_the_key(override, key):
     from zenfleet.config import ConfigError
 
     with pytest.raises(ConfigError) as err:
-        make_config(override)
+        load_config(None, [override])
     assert err.value.key == key

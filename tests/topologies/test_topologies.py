@@ -6,8 +6,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from tests.conftest import make_config
-from zenfleet.config import ConfigError
+from zenfleet.config import ConfigError, load_config
 from zenfleet.topologies import SW10_EDGES, build_topology, graph_stats
 from zenfleet.topologies.adjacency_file import load_adjacency
 from zenfleet.topologies.graphs import edges_of, from_edges, ring, watts_strogatz
@@ -16,7 +15,7 @@ REPO_CONFIGS = __import__("pathlib").Path(__file__).resolve().parents[2] / "conf
 
 
 def topo(name: str, n: int = 10, *extra: str):
-    cfg = make_config(f"topology.name={name}", *extra)
+    cfg = load_config(None, [f"topology.name={name}", *extra])
     return build_topology(cfg.topology, n)
 
 
@@ -129,7 +128,7 @@ def test_bad_matrices_name_the_key(tmp_path):
         with pytest.raises(ConfigError, match=fragment):
             topo("custom", 10, f'topology.path="{tmp_path / name}"')
     with pytest.raises(ConfigError) as info:
-        make_config("topology.name=custom")
+        load_config(None, ["topology.name=custom"])
     assert info.value.key == "topology.path"
 
 

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import json
 
-from tests.fleet.fleet_helpers import zenfleet
-
 TINY = ["--set", "world.n_robots=3", "--set", "world.episode_steps=20", "--envs", "2", "--set",
         "train.rollout_steps=10", "--set", "train.epochs=1", "--set", "train.eval_seeds=[1]", "--set",
         "train.threads=1", "--hidden", "16"]
 
 
-def test_train_then_resume_then_sim_with_the_checkpoint(tmp_path):
+def test_train_then_resume_then_sim_with_the_checkpoint(tmp_path, zenfleet_cli):
+    zenfleet = zenfleet_cli
     run = tmp_path / "train"
     out = zenfleet("train", *TINY, "--steps", "20", "--out", str(run), "--json")
     assert out.returncode == 0, out.stderr
@@ -27,7 +26,8 @@ def test_train_then_resume_then_sim_with_the_checkpoint(tmp_path):
     assert json.loads(sim.stdout)["controller"] == "network"
 
 
-def test_bad_training_input_fails_naming_the_key(tmp_path):
+def test_bad_training_input_fails_naming_the_key(tmp_path, zenfleet_cli):
+    zenfleet = zenfleet_cli
     out = zenfleet("train", "--set", "train.gamma=1.5", "--runs-dir", str(tmp_path))
     assert out.returncode == 2 and "'train.gamma'" in out.stderr
     out = zenfleet("train", "--set", "train.learning_rate=0.1", "--runs-dir", str(tmp_path))

@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.fleet.fleet_helpers import zenfleet
 from zenfleet.config import load_config
 from zenfleet.policy.checkpoint import load_checkpoint
 from zenfleet.policy.network import TorchPolicy
@@ -111,7 +110,8 @@ def test_a_short_training_run_beats_a_random_policy_on_a_small_task(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_trained_policy_acts_the_same_in_the_twin_and_in_robot_processes(tmp_path):
+def test_a_trained_policy_acts_the_same_in_the_twin_and_in_robot_processes(tmp_path, zenfleet_cli):
+    zenfleet = zenfleet_cli
     _, run = _train(tmp_path, [*TINY, "train.steps=40", "train.eval_every_steps=0"])
     policy = str(run / "policy.npz")
     args = ["--seconds", "6", "--policy", policy, "--seed", "5", "--set", "world.n_robots=4", "--json"]

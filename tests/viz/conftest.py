@@ -5,24 +5,19 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
+from tests.conftest import REPO, run_zenfleet  # noqa: F401  # REPO: the viz tests' too
 from tests.fleet.fleet_helpers import wait_for  # noqa: F401  # the viz tests' too
 from zenfleet.proc import free_port
 from zenfleet.viz.rrd import grpc_url, rerun_binary, wait_listening
 
-REPO = Path(__file__).resolve().parents[2]
+zenfleet = run_zenfleet  # the viz tests' name for it
 NO_DISPLAY = ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")
-
-
-def zenfleet(*args: str, env: dict | None = None, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "zenfleet", *args], capture_output=True, text=True, cwd=REPO,
-                          timeout=timeout, env=env)
 
 
 def headless_env(**extra: str) -> dict[str, str]:

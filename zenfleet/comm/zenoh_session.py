@@ -19,8 +19,11 @@ RETRY = {"period_init_ms": 100, "period_max_ms": 200, "period_increase_factor": 
 # No shared-memory transport: it costs a 16 MB pool per process, and messages then travel the same way
 # whether the processes share a host or not.
 NO_SHM = {"enabled": False}
-# Zenoh's own default is 1 GiB; runs set theirs from the largest valid message (messages.max_message_bytes).
+# Zenoh's own default is 1 GiB; runs set theirs from the largest valid message (MessageLimits.max_message_bytes).
 DEFAULT_MAX_MESSAGE_BYTES = 1 << 20
+# When a session's router link goes, zenoh reports it and the liveliness tokens it takes with it in either order
+# (measured), within this: a token gone this shortly before the link went went with the link.
+LINK_RACE_S = 0.05
 
 
 def _b64(pem: str) -> str:

@@ -176,6 +176,11 @@ class FaultTimeline:
         k = bisect.bisect_left(self.ticks, tick)
         self.ticks, self.states = self.ticks[:k] + [tick], self.states[:k] + [state]
 
+    @property
+    def longest_delay(self) -> int:
+        """The most any state of the timeline holds a message back (delay plus jitter: ticks, or ms)."""
+        return max(s.delay + s.jitter for s in self.states)
+
     def to_list(self) -> list:
         return [[t, s.to_dict()] for t, s in zip(self.ticks, self.states, strict=True)]
 

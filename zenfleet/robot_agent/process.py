@@ -35,7 +35,7 @@ from zenfleet.comm.messages import (
     encode_robot_message,
 )
 from zenfleet.comm.receive import ReceivePath
-from zenfleet.comm.zenoh_session import Bus, client_config_for
+from zenfleet.comm.zenoh_session import LINK_RACE_S, Bus, client_config_for
 from zenfleet.config import Config, ConfigError, load_config
 from zenfleet.fault_injection.links import LinkFaults
 from zenfleet.fault_injection.plan import build_timeline, dropped_robots
@@ -48,7 +48,6 @@ from zenfleet.viz import recorder_kwargs
 from zenfleet.world_server.frame import SensorFrame
 
 WORLD_GRACE_S = 1.0  # the world's token may blink while this robot's own link reconnects
-LINK_RACE_S = 0.2  # a neighbour's token gone this shortly before our link went down went with the link
 REALTIME_AHEAD_S = 5.0  # real time: how far ahead of this robot a neighbour's message may be and still be kept
 MAX_PENDING_SENSORS = 64  # sensor bundles ahead of this robot's tick
 ACTED_KEPT = 1024  # ticks of "who acted" kept (longer than any delay a fault may impose)
@@ -214,7 +213,7 @@ class RobotProcess:
         past). A fresh process (a respawned robot) knows no tick yet: it keeps what comes, up to a buffer's
         worth."""
         ahead = 1 if self.cfg.fleet.mode == "lockstep" else 1 + int(REALTIME_AHEAD_S / self.cfg.world.ctrl_dt_s)
-        longest = max(s.delay + s.jitter for s in self.faults.timeline.states)
+        longest = self.faults.timeline.longest_delay
         if tick < self.last_tick - 2 - longest:
             return False
         if self.newest_tick < 0:
@@ -324,7 +323,7 @@ class RobotProcess:
     def _expected(self, tick: int) -> list[tuple[int, int]]:
         """(message tick, sender) due at `tick`: from in-neighbours the world heard from at that message tick
         (so they sent it) and that were not silenced, whose delay brings it to this tick."""
-        longest = max(s.delay + s.jitter for s in self.faults.timeline.states)
+        longest = self.faults.timeline.longest_delay
         out = []
         # A respawned robot subscribed at its first tick: what neighbours sent before then never reached it.
         for t in range(max(0, tick - 1 - longest, self.first_tick or 0), tick):

@@ -8,7 +8,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-LINK_RACE_S = 0.05  # a token gone this shortly before our link went down went with the link
+from zenfleet.comm.zenoh_session import LINK_RACE_S
 
 
 class LinkGap(NamedTuple):

@@ -22,7 +22,6 @@ import numpy as np
 from zenfleet.actions import Action
 from zenfleet.comm import keys
 from zenfleet.comm.credentials import read_credentials
-from zenfleet.comm.ledger import MessageLedger
 from zenfleet.comm.messages import (
     ActionCommand,
     MessageLimits,
@@ -47,6 +46,7 @@ from zenfleet.topologies import build_topology
 from zenfleet.viz import recorder_kwargs
 from zenfleet.world_server.frame import SensorFrame
 from zenfleet.world_server.presence import Presence
+from zenfleet.world_server.reports import check_ledger, join_reports
 from zenfleet.world_server.world import World
 
 STOP = int(Action.STOP)
@@ -382,22 +382,7 @@ class WorldServer:
         return metrics
 
     def _joined(self):
-        """The robots' latest reports joined: maps (N, cells), the ledger from both ends (what each robot sent,
-        what each received), rejection counts, and who reported."""
-        n, n_cells = self.n, self.world.grid.nx * self.world.grid.ny
-        ledger = MessageLedger(n)
-        logodds = np.zeros((n, n_cells), dtype=np.float32)
-        rejected: dict[str, int] = {}
-        for i, r in self.reports.items():
-            logodds[i] = r.logodds
-            ledger.delivered[:, i], ledger.dropped_fault[:, i] = r.received[:, 0], r.received[:, 1]
-            ledger.dropped_invalid[:, i], ledger.bytes_delivered[:, i] = r.received[:, 2], r.received[:, 3]
-            ledger.sent[i, :], ledger.bytes_sent[i, :] = r.sent[:, 0], r.sent[:, 1]
-            for reason, count in r.rejected.items():
-                rejected[reason] = rejected.get(reason, 0) + count
-        reported = np.zeros(n, dtype=bool)
-        reported[list(self.reports)] = True
-        return logodds, ledger, rejected, reported
+        return join_reports(self.reports, self.n, self.world.grid.nx * self.world.grid.ny)
 
     def _timeline(self, tick: int) -> None:
         """A timeline.csv row from the reports of this tick (robots report every fleet.report_every_ticks)."""
@@ -417,11 +402,8 @@ class WorldServer:
         """fleet_metrics from the robots' final reports."""
         logodds, ledger, rejected, reported = self._joined()
         # A robot that was killed (its process, and its counts, started over) or never reported has only part
-        # of its side of the ledger: links touching it cannot be checked, the others must balance.
-        complete = reported & ~self.restarted
-        checkable = complete[:, None] & complete[None, :]
-        if self.presence.link_gaps:  # the router was away: what it never forwarded was lost in flight, counted so
-            ledger.account_lost_in_flight(checkable)
+        # of its side of the ledger.
+        check = check_ledger(ledger, reported & ~self.restarted, self.expected, self.presence.link_gaps)
         out = fleet_metrics(
             self.cfg, tick=self.world.tick, seed=self.cfg.seed, topology=self.topology.name,
             box_colours=self.world.box_colours, delivered=self.world.delivered, logodds=logodds,
@@ -429,14 +411,7 @@ class WorldServer:
             alive=reported & self.alive,  # a killed robot's last report is not a live robot's map
             adjacency=self.adjacency,
         )
-        bad = [(j, i) for j, i in ledger.violations() if checkable[j, i]]
-        used = ~checkable & (ledger.sent + ledger.delivered > 0)
-        unchecked = sorted((int(j), int(i)) for j, i in zip(*np.nonzero(used), strict=True))
-        out["ledger_ok"] = not bad
-        out["ledger_violations"] = bad
-        out["ledger_unchecked_links"] = unchecked
-        out["ledger_incomplete_robots"] = np.flatnonzero(~complete & self.expected).tolist()
-        return out
+        return out | check
 
     def close(self) -> None:
         if self.viz is not None:
