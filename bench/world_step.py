@@ -16,10 +16,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import mujoco  # noqa: E402  # the LiDAR alternatives below call MuJoCo directly, for comparison only
 import numpy as np  # noqa: E402
 
-from zenfleet.actions import Action  # noqa: E402
 from zenfleet.config import load_config  # noqa: E402
 from zenfleet.robot_agent.controllers import N_UNIFORMS, robot_rng  # noqa: E402
 from zenfleet.robot_agent.wanderer import wander_actions  # noqa: E402
+from zenfleet.robot_io.actions import Action  # noqa: E402
 from zenfleet.world_server.world import PHASES, World  # noqa: E402
 
 KEYS = ("machine", "ticks_n10", "world_ms_per_tick_n10", "physics_ms_per_tick_n10", "lidar_ms_per_tick_n10",

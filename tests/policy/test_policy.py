@@ -14,7 +14,6 @@ import torch
 from torch import nn
 
 from tests.conftest import make_config
-from zenfleet.actions import N_ACTIONS
 from zenfleet.policy.checkpoint import FORMAT, PolicyMeta, layer_names, load_checkpoint, save_checkpoint, torch_weights
 from zenfleet.policy.network import PolicyNet, init_policy, n_parameters
 from zenfleet.policy.runtime import NumpyPolicy, sample_actions
@@ -25,7 +24,8 @@ from zenfleet.robot_agent.controllers import (
     make_controller,
     robot_rng,
 )
-from zenfleet.robot_agent.observation import OBS_DIM, OBS_LAYOUT_VERSION
+from zenfleet.robot_io.actions import N_ACTIONS
+from zenfleet.robot_io.observation_spec import OBS_DIM, OBS_LAYOUT_VERSION
 
 REPO = Path(__file__).resolve().parents[2]
 U_BELOW_1 = np.nextafter(1.0, 0.0)

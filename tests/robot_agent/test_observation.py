@@ -7,16 +7,17 @@ import numpy as np
 from tests.conftest import make_config
 from zenfleet.robot_agent import observation as ob
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
+from zenfleet.robot_io import observation_spec as spec
 from zenfleet.twin.fleet_env import FleetEnv
 
 
 def test_layout_is_81_contiguous_features():
-    assert ob.OBS_DIM == 81
-    starts = [ob.SLICES[f.name].start for f in ob.LAYOUT]
-    stops = [ob.SLICES[f.name].stop for f in ob.LAYOUT]
+    assert spec.OBS_DIM == 81
+    starts = [spec.SLICES[f.name].start for f in spec.LAYOUT]
+    stops = [spec.SLICES[f.name].stop for f in spec.LAYOUT]
     assert starts[0] == 0 and stops[-1] == 81 and starts[1:] == stops[:-1]
-    for f in ob.LAYOUT:
-        assert f.name in ob.__doc__  # every feature is in the documented table
+    for f in spec.LAYOUT:
+        assert f.name in spec.__doc__  # every feature is in the documented table
 
 
 def test_observations_are_finite_and_within_documented_ranges():
@@ -33,9 +34,9 @@ def test_observations_are_finite_and_within_documented_ranges():
             seen.append(env.obs.copy())
         obs = np.stack(seen)
         assert obs.shape[-1] == 81 and obs.dtype == np.float32 and np.isfinite(obs).all()
-        assert (obs >= ob.OBS_LOW - 1e-6).all() and (obs <= ob.OBS_HIGH + 1e-6).all()
-        assert obs[..., ob.SLICES["action_history"]].sum(-1).max() == 3  # three one-hot actions
-        assert obs[-1, :, ob.SLICES["episode_clock"]].max() == np.float32(150 / 1500)
+        assert (obs >= spec.OBS_LOW - 1e-6).all() and (obs <= spec.OBS_HIGH + 1e-6).all()
+        assert obs[..., spec.SLICES["action_history"]].sum(-1).max() == 3  # three one-hot actions
+        assert obs[-1, :, spec.SLICES["episode_clock"]].max() == np.float32(150 / 1500)
 
 
 def _run(far_pose, ticks: int, observer: int):
@@ -74,7 +75,7 @@ def test_a_fleet_of_one_or_two_reports_absent_neighbours():
         env.reset(0)
         for _ in range(3):
             env.step_arrays(np.zeros(n, dtype=np.int64))
-        near = env.obs[:, ob.SLICES["neighbours_near"]].reshape(n, 2, 4)
+        near = env.obs[:, spec.SLICES["neighbours_near"]].reshape(n, 2, 4)
         assert near.shape == (n, 2, 4) and np.isfinite(env.obs).all()
         np.testing.assert_array_equal(near[:, n - 1], np.tile([1.0, 0.0, 0.0, 1.0], (n, 1)))  # the missing slot
         if n == 2:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from zenfleet.actions import Action
+from zenfleet.robot_io.actions import Action
 
 
 # Parking spots along the south wall, far from everything a test looks at.

@@ -7,7 +7,7 @@ import pytest
 
 from tests.conftest import make_config
 from tests.world_server.helpers import boxes_far, only, parked, run
-from zenfleet.actions import Action
+from zenfleet.robot_io.actions import Action
 from zenfleet.world_server.world import World
 
 ONE_SECOND = 5  # control steps of 0.2 s

@@ -12,8 +12,10 @@ from dataclasses import dataclass, field
 import msgpack
 import numpy as np
 
+from zenfleet.robot_io.actions import N_ACTIONS
+
 PROTOCOL_VERSION = 1
-N_ACTIONS = 5
+
 # Rejection reasons (the counters' keys).
 REASONS = ("too_large", "malformed", "version", "kind", "missing_field", "unknown_field", "type", "shape",
            "non_finite", "out_of_range", "spoofed", "tick_window", "queue_overflow")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from zenfleet.robot_agent.observation import OBS_DIM, OBS_LAYOUT_VERSION
+from zenfleet.robot_io.observation_spec import OBS_DIM, OBS_LAYOUT_VERSION
 
 FORMAT = "zenfleet-policy-1"
 

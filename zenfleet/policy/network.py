@@ -5,8 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from zenfleet.actions import N_ACTIONS
-from zenfleet.robot_agent.observation import OBS_DIM
+from zenfleet.robot_io.actions import N_ACTIONS
+from zenfleet.robot_io.observation_spec import OBS_DIM
 
 
 class PolicyNet(nn.Module):

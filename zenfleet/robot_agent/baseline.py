@@ -12,10 +12,10 @@ import math
 
 import numpy as np
 
-from zenfleet.actions import Action
 from zenfleet.config.schema import Config
 from zenfleet.robot_agent.brain import RobotBrains
-from zenfleet.world_server.frame import SensorFrame
+from zenfleet.robot_io.actions import Action
+from zenfleet.robot_io.frame import SensorFrame
 
 FRONT_DEG = 25.0
 AVOID_M = 0.28  # turn away when anything is this close ahead (ranges from the robot centre)

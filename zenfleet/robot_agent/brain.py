@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from zenfleet.actions import N_ACTIONS
 from zenfleet.comm.messages import RobotMessage, max_cells_within
 from zenfleet.config.schema import Config
 from zenfleet.grid import arena_grid
@@ -19,7 +18,9 @@ from zenfleet.robot_agent import observation as ob
 from zenfleet.robot_agent.box_memory import BoxMemory
 from zenfleet.robot_agent.neighbours import NeighbourTable
 from zenfleet.robot_agent.occupancy import OccupancyMaps
-from zenfleet.world_server.frame import SensorFrame
+from zenfleet.robot_io import observation_spec as spec
+from zenfleet.robot_io.actions import N_ACTIONS
+from zenfleet.robot_io.frame import SensorFrame
 
 
 class RobotBrains:
@@ -34,7 +35,7 @@ class RobotBrains:
         self.maps = OccupancyMaps(self.grid, n_rows, cfg.mapping)
         self.neighbours = NeighbourTable(n_rows, cfg.world.n_robots)
         self.boxes = BoxMemory(n_rows, cfg.world.goal_zones)
-        self.history = np.full((n_rows, ob.HISTORY), -1, dtype=np.int64)
+        self.history = np.full((n_rows, spec.HISTORY), -1, dtype=np.int64)
         self.in_degree = np.ones(n_rows) if in_degree is None else np.asarray(in_degree, dtype=float)
         self.heard_now = np.zeros(n_rows, dtype=np.int64)
         self.odom = np.zeros((n_rows, 3))
@@ -72,8 +73,8 @@ class RobotBrains:
         f, w, poses, tick = self.frame, self.cfg.world, self.odom, self.tick
         n_rows = len(self.ids)
         half = w.arena.size_m / 2
-        obs = np.zeros((n_rows, ob.OBS_DIM))
-        s = ob.SLICES
+        obs = np.zeros((n_rows, spec.OBS_DIM))
+        s = spec.SLICES
         obs[:, s["lidar_sectors"]] = ob.lidar_sectors(f.lidar_m, w.lidar.max_range_m)
         obs[:, s["odom_xy"]] = np.clip(poses[:, :2] / half, -1, 1)
         obs[:, s["odom_heading"]] = np.column_stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])])
@@ -82,7 +83,7 @@ class RobotBrains:
                                                            w.robot.turn_rate_radps * step], -1, 1)
         obs[:, s["imu"]] = np.clip(np.column_stack([f.gyro_radps / w.robot.turn_rate_radps,
                                                     f.accel_mps2[:, 0] / ob.ACCEL_SCALE_MPS2]), -1, 1)
-        hist = np.zeros((n_rows, ob.HISTORY, N_ACTIONS))
+        hist = np.zeros((n_rows, spec.HISTORY, N_ACTIONS))
         r_idx, h_idx = np.nonzero(self.history >= 0)
         hist[r_idx, h_idx, self.history[r_idx, h_idx]] = 1.0
         obs[:, s["action_history"]] = hist.reshape(n_rows, -1)

@@ -9,13 +9,13 @@ from typing import Protocol
 
 import numpy as np
 
-from zenfleet.actions import N_ACTIONS
 from zenfleet.config.schema import Config
 from zenfleet.policy.runtime import NumpyPolicy, sample_actions
 from zenfleet.robot_agent.baseline import BaselineController
 from zenfleet.robot_agent.brain import RobotBrains
 from zenfleet.robot_agent.wanderer import wander_actions
-from zenfleet.world_server.frame import SensorFrame
+from zenfleet.robot_io.actions import N_ACTIONS
+from zenfleet.robot_io.frame import SensorFrame
 
 N_UNIFORMS = 4
 CONTROLLER_STREAM = 0xC0

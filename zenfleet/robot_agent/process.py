@@ -43,9 +43,9 @@ from zenfleet.fault_injection.state import FaultTimeline
 from zenfleet.proc import Stop, StopSignals, die_with_supervisor, name_process, report_resources
 from zenfleet.robot_agent.brain import RobotBrains
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
+from zenfleet.robot_io.frame import SensorFrame
 from zenfleet.topologies import build_topology
 from zenfleet.viz import recorder_kwargs
-from zenfleet.world_server.frame import SensorFrame
 
 WORLD_GRACE_S = 1.0  # the world's token may blink while this robot's own link reconnects
 REALTIME_AHEAD_S = 5.0  # real time: how far ahead of this robot a neighbour's message may be and still be kept

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from zenfleet.actions import Action
+from zenfleet.robot_io.actions import Action
 
 
 def wander_actions(lidar_m: np.ndarray, uniforms: np.ndarray, clearance_m: float = 0.45,

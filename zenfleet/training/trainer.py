@@ -17,7 +17,7 @@ from zenfleet.config.schema import Config
 from zenfleet.policy.checkpoint import PolicyMeta, save_checkpoint, torch_weights
 from zenfleet.policy.network import PolicyNet, init_policy
 from zenfleet.policy.runtime import NumpyPolicy
-from zenfleet.robot_agent.observation import OBS_DIM
+from zenfleet.robot_io.observation_spec import OBS_DIM
 from zenfleet.run_record import RunRecord
 from zenfleet.training.evaluate import SUMMARY, evaluate, summarise
 from zenfleet.training.ppo import condition_seed, init_critic, lr_factor, make_optimizer, state_dim, update

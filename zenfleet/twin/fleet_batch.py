@@ -23,9 +23,9 @@ from zenfleet.fault_injection.plan import build_timeline, dropped_robots, robot_
 from zenfleet.grid import arena_grid
 from zenfleet.metrics import composite_score, fleet_metrics, map_accuracy
 from zenfleet.robot_agent.brain import RobotBrains
-from zenfleet.robot_agent.observation import OBS_DIM
+from zenfleet.robot_io.frame import SensorFrame
+from zenfleet.robot_io.observation_spec import OBS_DIM
 from zenfleet.topologies import build_topology
-from zenfleet.world_server.frame import SensorFrame
 from zenfleet.world_server.world_batch import WorldBatch
 
 STOP = 3

@@ -18,7 +18,7 @@ import numpy as np
 
 from zenfleet.comm.receive import LinkFilter
 from zenfleet.config.schema import Config
-from zenfleet.robot_agent.observation import OBS_DIM
+from zenfleet.robot_io.observation_spec import OBS_DIM
 from zenfleet.twin.fleet_batch import STOP, FleetBatch
 
 

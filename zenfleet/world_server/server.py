@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 
-from zenfleet.actions import Action
 from zenfleet.comm import keys
 from zenfleet.comm.credentials import read_credentials
 from zenfleet.comm.messages import (
@@ -41,10 +40,11 @@ from zenfleet.fault_injection.links import LinkFaults
 from zenfleet.fault_injection.plan import dropped_robots
 from zenfleet.metrics import fleet_metrics, timeline_row
 from zenfleet.proc import LAUNCHER_LOST, Stop, StopSignals, die_with_supervisor, name_process, report_resources
+from zenfleet.robot_io.actions import Action
+from zenfleet.robot_io.frame import SensorFrame
 from zenfleet.run_record import METRICS_EVERY_TICKS, RunFiles, _jsonable, mark_manifest
 from zenfleet.topologies import build_topology
 from zenfleet.viz import recorder_kwargs
-from zenfleet.world_server.frame import SensorFrame
 from zenfleet.world_server.presence import Presence
 from zenfleet.world_server.reports import check_ledger, join_reports
 from zenfleet.world_server.world import World

@@ -6,9 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from zenfleet.actions import check_actions
 from zenfleet.config.schema import WorldConfig
-from zenfleet.world_server.frame import SensorFrame
+from zenfleet.robot_io.actions import check_actions
+from zenfleet.robot_io.frame import SensorFrame
 from zenfleet.world_server.ground_truth import Footprint
 from zenfleet.world_server.world_batch import PHASES, WorldBatch, static_footprints
 

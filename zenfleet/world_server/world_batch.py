@@ -15,12 +15,12 @@ import mujoco
 import mujoco.batch as mjbatch
 import numpy as np
 
-from zenfleet.actions import action_velocities, check_actions
 from zenfleet.config.schema import WorldConfig
 from zenfleet.grid import GridSpec, arena_grid
+from zenfleet.robot_io.actions import action_velocities, check_actions
+from zenfleet.robot_io.frame import SensorFrame
 from zenfleet.world_server import layout, sensors
 from zenfleet.world_server.delivery import DeliveryTracker, inside_zones
-from zenfleet.world_server.frame import SensorFrame
 from zenfleet.world_server.ground_truth import Disc, Footprint, OrientedBox, rasterize
 from zenfleet.world_server.mjcf import GROUP_SOLID, box_name, build_mjcf, robot_name
 

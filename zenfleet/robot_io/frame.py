@@ -1,4 +1,4 @@
-"""The sensor frame: what the world hands the robots each control step (no MuJoCo here: robots import it)."""
+"""The sensor frame: what the world hands the robots each control step (owned by neither: both import it)."""
 
 from __future__ import annotations
 

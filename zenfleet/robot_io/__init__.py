@@ -1,0 +1,1 @@
+"""What passes between the world and a robot's brain: the sensor frame, the actions and the observation spec."""
