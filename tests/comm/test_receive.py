@@ -245,7 +245,7 @@ def test_local_transport_delays_and_loses_in_flight_at_the_end():
     a = np.zeros((2, 2), bool)
     a[1, 0] = True
     path = ReceivePath(MessageLedger(2), MessageLimits(600, 1000, 2, 2), E)
-    t = LocalTransport(path, a, delay=lambda s, r, k: 2 if k % 2 else 0)
+    t = LocalTransport(path, a, due=lambda s, r, k: k + 1 + (2 if k % 2 else 0))
     both = np.ones(2, bool)
     for k in range(4):
         t.publish(0, valid(0, k), both)

@@ -107,6 +107,12 @@ def test_delay_and_jitter():
     assert faults(delay=4).delay(3, 1, 9) == 4
 
 
+def test_due_tick_is_the_next_tick_plus_the_delay():
+    assert faults().due_tick(0, 1, 7) == 8
+    lf = faults(delay=2, jitter=3)
+    assert all(lf.due_tick(0, 1, t) == t + 1 + lf.delay(0, 1, t) for t in range(50))
+
+
 @pytest.mark.parametrize("bad", ["3", "3-3", "3-12", "a-b", ""])
 def test_bad_links_are_refused(bad):
     with pytest.raises(FaultError):

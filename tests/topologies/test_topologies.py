@@ -170,3 +170,14 @@ def test_dropout_preserve_regenerates_sw_over_survivors():
     a = t.after_dropout(_alive([1, 2]), "preserve")
     keep = np.flatnonzero(_alive([1, 2]))
     assert np.array_equal(a[np.ix_(keep, keep)], watts_strogatz(8, 4, 0.1, 1))
+
+def test_for_run_rewires_only_when_robots_drop_out():
+    from zenfleet.config.schema import TopologyConfig
+    from zenfleet.topologies import build_topology, without_inactive
+
+    topo = build_topology(TopologyConfig(name="ring"), 6)
+    assert (topo.for_run([], "preserve") == topo.adjacency).all()
+    a = topo.for_run([2], "preserve")
+    assert a[3, 1] and a[1, 3] and not a[2].any() and not a[:, 2].any()  # the ring closes over the survivors
+    cut = without_inactive(topo.adjacency, np.array([True, True, False, True, True, True]))
+    assert not cut[3, 1] and not cut[2].any() and cut[3, 4]  # live faults cut, never rewire

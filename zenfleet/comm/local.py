@@ -9,12 +9,12 @@ import numpy as np
 from zenfleet.comm.messages import Rejected, RobotMessage, decode_robot_message
 from zenfleet.comm.receive import ReceivePath
 
-# (sender, receiver, message tick) -> extra ticks before delivery (LinkFaults.delay)
-DelayFn = Callable[[int, int, int], int]
+# (sender, receiver, message tick) -> the tick it is delivered at (LinkFaults.due_tick)
+DueFn = Callable[[int, int, int], int]
 
 
-def no_delay(sender: int, receiver: int, tick: int) -> int:
-    return 0
+def next_tick(sender: int, receiver: int, tick: int) -> int:
+    return tick + 1
 
 
 class LocalTransport:
@@ -25,10 +25,10 @@ class LocalTransport:
     many subscribers, it is decoded once and the result handed to each receiver's path. Sends are counted
     on publication; messages still delayed at the end are lost in flight (`flush`)."""
 
-    def __init__(self, path: ReceivePath, adjacency: np.ndarray, delay: DelayFn = no_delay):
+    def __init__(self, path: ReceivePath, adjacency: np.ndarray, due: DueFn = next_tick):
         self.path = path
         self.adjacency = np.asarray(adjacency, dtype=bool)
-        self.delay = delay
+        self.due = due
         self._pending: list[tuple[int, int, int, int, bytes, RobotMessage | Rejected]] = []
 
     def set_adjacency(self, adjacency: np.ndarray) -> None:
@@ -44,7 +44,7 @@ class LocalTransport:
         for receiver in np.flatnonzero(self.adjacency[:, sender] & alive):
             receiver = int(receiver)
             self.path.sent(sender, receiver, len(payload))
-            due = tick + 1 + (self.delay(sender, receiver, tick) if tick >= 0 else 0)
+            due = self.due(sender, receiver, tick) if tick >= 0 else 0
             self._pending.append((due, tick, sender, receiver, payload, decoded))
 
     def deliver(self, tick: int, alive: np.ndarray) -> list[list[RobotMessage]]:

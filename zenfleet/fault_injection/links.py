@@ -84,6 +84,11 @@ class LinkFaults:
             return state.delay
         return state.delay + int(self._u(sender, receiver, tick, _JITTER) * (state.jitter + 1))
 
+    def due_tick(self, sender: int, receiver: int, tick: int) -> int:
+        """Lockstep: the tick whose step merges the message `sender` sent at `tick` (the next one, plus any
+        delay): in the robot process and in the twin alike."""
+        return tick + 1 + self.delay(sender, receiver, tick)
+
     def silenced(self, robot: int, tick: int) -> bool:
         return robot in self.timeline.state_at(tick).silenced
 

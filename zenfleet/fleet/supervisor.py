@@ -8,8 +8,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from zenfleet.comm import keys
 from zenfleet.comm.acl import compile_acl, robot_subject
 from zenfleet.comm.credentials import pems, read_credentials, write_router_config, write_run_credentials
@@ -75,10 +73,9 @@ class FleetSupervisor:
                                       **({"router_hosts": self.tls["hosts"],
                                           "certs_dir": Path(self.tls["certs"]) if self.tls["certs"] else None}
                                          if self.tls is not None else {}))
-        alive = np.ones(n, dtype=bool)
-        alive[dropped_robots(self.cfg.seed, n, self.cfg.faults.dropout)] = False
-        adjacency = (self.topology.after_dropout(alive, self.cfg.topology.dropout_mode) if not alive.all()
-                     else self.topology.adjacency)  # pre-run dropout rewires what the router enforces
+        # pre-run dropout rewires what the router enforces
+        adjacency = self.topology.for_run(dropped_robots(self.cfg.seed, n, self.cfg.faults.dropout),
+                                          self.cfg.topology.dropout_mode)
         max_bytes = MessageLimits.of_run(self.cfg).max_message_bytes
         if auth == "tls":
             router = router_config(self.endpoint, compile_acl(run, adjacency, "tls"),

@@ -61,10 +61,8 @@ class RobotProcess:
         self.run_id = creds["run"]
         n = cfg.world.n_robots
         self.n = n
-        topology = build_topology(cfg.topology, n)
-        alive = np.ones(n, dtype=bool)
-        alive[dropped_robots(cfg.seed, n, cfg.faults.dropout)] = False
-        adjacency = topology.after_dropout(alive, cfg.topology.dropout_mode) if not alive.all() else topology.adjacency
+        adjacency = build_topology(cfg.topology, n).for_run(dropped_robots(cfg.seed, n, cfg.faults.dropout),
+                                                            cfg.topology.dropout_mode)
         self.senders = [int(j) for j in np.flatnonzero(adjacency[robot_id])]
         self.receivers = [int(j) for j in np.flatnonzero(adjacency[:, robot_id])]
         self.sender_set = frozenset(self.senders)
@@ -180,11 +178,10 @@ class RobotProcess:
             if not self._in_window(decoded.tick):  # a tick no wait of this robot can use: bounded buffer
                 self.path.arrive(sender, self.i, m.payload, decoded=Rejected("tick_window", f"tick {decoded.tick}"))
                 return
-            delay = self.faults.delay(sender, self.i, decoded.tick)
             if self.cfg.fleet.mode == "lockstep":
-                due: float = decoded.tick + 1 + delay
+                due: float = self.faults.due_tick(sender, self.i, decoded.tick)
             else:
-                due = time.monotonic() + delay / 1000.0
+                due = time.monotonic() + self.faults.delay(sender, self.i, decoded.tick) / 1000.0
             if self.routed is not None:
                 self.routed.add(sender)
                 if self.routed >= set(self.senders):
@@ -331,7 +328,7 @@ class RobotProcess:
                 if self.routed is not None and j not in self.routed:
                     continue
                 if (j in self.acted.get(t, ()) and not self.faults.silenced(j, t)
-                        and t + 1 + self.faults.delay(j, self.i, t) == tick):
+                        and self.faults.due_tick(j, self.i, t) == tick):
                     out.append((t, j))
         return out
 

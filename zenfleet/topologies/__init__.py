@@ -1,6 +1,6 @@
 """Communication topologies: presets (FC, ring, SW, MH) at any N, custom files, statistics and dropout."""
 
-from zenfleet.topologies.topology import SW10_EDGES, Topology, build_topology
+from zenfleet.topologies.topology import SW10_EDGES, Topology, build_topology, without_inactive
 
 
 def graph_stats(adjacency, nodes=None) -> dict:
@@ -10,4 +10,4 @@ def graph_stats(adjacency, nodes=None) -> dict:
     return stats(adjacency, nodes)
 
 
-__all__ = ["SW10_EDGES", "Topology", "build_topology", "graph_stats"]
+__all__ = ["SW10_EDGES", "Topology", "build_topology", "graph_stats", "without_inactive"]

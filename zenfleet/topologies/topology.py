@@ -42,6 +42,13 @@ class Topology:
         """Robots that receive robot j's messages."""
         return np.flatnonzero(self.adjacency[:, j])
 
+    def for_run(self, dropped, mode: str) -> np.ndarray:
+        """The adjacency a run uses once robots `dropped` (ids) are gone before it starts, rebuilt per dropout
+        `mode` (the topology's own when none are): what the router enforces and every robot and twin uses."""
+        alive = np.ones(self.n, dtype=bool)
+        alive[list(dropped)] = False
+        return self.adjacency.copy() if alive.all() else self.after_dropout(alive, mode)
+
     def after_dropout(self, alive: np.ndarray, mode: str) -> np.ndarray:
         """Adjacency among the alive robots (dead rows and columns empty).
 
@@ -53,7 +60,7 @@ class Topology:
         alive = np.asarray(alive, dtype=bool)
         keep = np.flatnonzero(alive)
         if mode == "none" or self.name in ("custom", "rgg"):
-            return self.adjacency & alive[:, None] & alive[None, :]
+            return without_inactive(self.adjacency, alive)
         if mode != "preserve":
             raise ValueError(f"unknown dropout mode {mode!r}")
         m = len(keep)
@@ -70,6 +77,13 @@ class Topology:
         out = np.zeros_like(self.adjacency)
         out[np.ix_(keep, keep)] = sub
         return out
+
+
+def without_inactive(adjacency: np.ndarray, active: np.ndarray) -> np.ndarray:
+    """A run's adjacency with robots that are down (killed, hung) cut out, without rewiring: live robot faults
+    do not change the router's ACL, so the survivors keep only the links they had."""
+    active = np.asarray(active, dtype=bool)
+    return adjacency & active[:, None] & active[None, :]
 
 
 def _modular_after_dropout(n: int, modules, alive: np.ndarray, bridges: int = 1) -> np.ndarray:

@@ -25,7 +25,7 @@ from zenfleet.metrics import composite_score, fleet_metrics, map_accuracy
 from zenfleet.robot_agent.brain import RobotBrains
 from zenfleet.robot_io.frame import SensorFrame
 from zenfleet.robot_io.observation_spec import OBS_DIM
-from zenfleet.topologies import build_topology
+from zenfleet.topologies import build_topology, without_inactive
 from zenfleet.world_server.world_batch import WorldBatch
 
 STOP = 3
@@ -78,7 +78,7 @@ class FleetBatch:
         self.ledgers[b] = MessageLedger(self.n)
         link_filter = self._link_filters(b) if self._link_filters else self.faults[b].delivers
         path = ReceivePath(self.ledgers[b], self.limits, self.cfg.comm.energy_per_message_j, link_filter)
-        transport = LocalTransport(path, self.adjacency[b], delay=self.faults[b].delay)
+        transport = LocalTransport(path, self.adjacency[b], due=self.faults[b].due_tick)
         if b < len(self.paths):
             self.paths[b], self.transports[b] = path, transport
         else:
@@ -185,7 +185,7 @@ class FleetBatch:
     def _set_active(self, b: int, i: int, active: bool, kind: str, tick: int) -> None:
         """Live robot faults remove or restore a robot without rewiring (the router's ACL is static)."""
         self.alive[b, i] = active
-        self.adjacency[b] = self.base_adjacency[b] & self.alive[b][:, None] & self.alive[b][None, :]
+        self.adjacency[b] = without_inactive(self.base_adjacency[b], self.alive[b])
         self.transports[b].set_adjacency(self.adjacency[b])
         self.events[b].append({"kind": kind, "tick": tick, "robot": i})
 

@@ -65,8 +65,7 @@ class WorldServer:
         self.dropped = dropped_robots(cfg.seed, self.n, cfg.faults.dropout)
         self.expected = np.ones(self.n, dtype=bool)
         self.expected[self.dropped] = False
-        self.adjacency = (self.topology.after_dropout(self.expected, cfg.topology.dropout_mode) if self.dropped
-                          else self.topology.adjacency)
+        self.adjacency = self.topology.for_run(self.dropped, cfg.topology.dropout_mode)
         self.faults = FaultCoordinator(cfg.faults, self.n, cfg.fleet.mode)
         self.links = LinkFaults(cfg.seed, self.faults.timeline)  # the same fates the robots decide: for viz
         self.viz = None
