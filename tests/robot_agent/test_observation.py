@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 
 from tests.conftest import make_config
-from zenfleet.robot_agent import observation as ob
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
 from zenfleet.robot_io import observation_spec as spec
 from zenfleet.twin.fleet_env import FleetEnv
