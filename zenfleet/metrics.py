@@ -16,9 +16,8 @@ from zenfleet.config.schema import MappingConfig, ScoreConfig
 
 def map_accuracy(classes: np.ndarray, ground_truth: np.ndarray) -> np.ndarray:
     """(R,) accuracy in [0, 1] of class maps (R, cells) of +1 occupied / -1 free / 0 unknown."""
-    gt = np.asarray(ground_truth, dtype=bool).reshape(-1)
-    correct = np.where(gt, classes == 1, classes == -1)
-    return correct.mean(axis=-1)
+    truth = np.where(np.asarray(ground_truth, dtype=bool).reshape(-1), 1, -1).astype(np.int8)
+    return np.count_nonzero(classes == truth, axis=-1) / truth.size
 
 
 def union_classes(logodds: np.ndarray, cfg: MappingConfig) -> np.ndarray:

@@ -407,11 +407,12 @@ def test_network_controller_greedy_and_sampled():
     obs = rng.uniform(-1, 1, (6, OBS_DIM)).astype(np.float32)
     uniforms = rng.random((6, N_UNIFORMS))
     ref = _torch_logits(net, obs)
-    actions, intents = NetworkController(policy, greedy=True).act(None, None, obs, uniforms)
+    d = NetworkController(policy, greedy=True).decide(None, obs, uniforms)
+    actions, intents = d.actions, d.intents
     assert actions.dtype == np.int64
     np.testing.assert_array_equal(actions, ref.argmax(axis=1))
     np.testing.assert_array_equal(intents, [-1] * 6)
-    sampled, _ = NetworkController(policy, greedy=False).act(None, None, obs, uniforms)
+    sampled = NetworkController(policy, greedy=False).decide(None, obs, uniforms).actions
     row_logits = np.concatenate([policy.logits(obs[r:r + 1]) for r in range(6)])
     np.testing.assert_array_equal(sampled, sample_actions(row_logits, uniforms[:, 0]))
 
@@ -419,7 +420,8 @@ def test_network_controller_greedy_and_sampled():
 def test_random_controller_maps_first_uniform_to_action():
     u = np.zeros((6, N_UNIFORMS))
     u[:, 0] = [0.0, 0.199, 0.2, 0.61, 0.99, U_BELOW_1]
-    actions, intents = RandomController().act(None, None, np.zeros((6, OBS_DIM)), u)
+    d = RandomController().decide(None, np.zeros((6, OBS_DIM)), u)
+    actions, intents = d.actions, d.intents
     np.testing.assert_array_equal(actions, [0, 0, 1, 3, 4, 4])
     np.testing.assert_array_equal(intents, [-1] * 6)
 
@@ -439,7 +441,7 @@ def test_make_controller_network_from_checkpoint(tmp_path):
     ctrl = make_controller(cfg, 3)
     assert isinstance(ctrl, NetworkController) and ctrl.greedy
     obs = np.random.default_rng(0).uniform(-1, 1, (3, OBS_DIM)).astype(np.float32)
-    actions, _ = ctrl.act(None, None, obs, np.zeros((3, N_UNIFORMS)))
+    actions = ctrl.decide(None, obs, np.zeros((3, N_UNIFORMS))).actions
     np.testing.assert_array_equal(actions, _torch_logits(net, obs).argmax(axis=1))
 
 

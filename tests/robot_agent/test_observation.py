@@ -28,8 +28,8 @@ def test_observations_are_finite_and_within_documented_ranges():
         rngs = [robot_rng(4, i) for i in range(env.n)]
         seen = []
         for _ in range(150):
-            acts, intents = ctrl.act(env.brains, env.frame, env.obs, np.stack([r.random(N_UNIFORMS) for r in rngs]))
-            env.step_arrays(acts, intents)
+            d = ctrl.decide(env.brains.view(), env.obs, np.stack([r.random(N_UNIFORMS) for r in rngs]))
+            env.step_arrays(d.actions, d.intents, d.forget)
             seen.append(env.obs.copy())
         obs = np.stack(seen)
         assert obs.shape[-1] == 81 and obs.dtype == np.float32 and np.isfinite(obs).all()
@@ -79,3 +79,95 @@ def test_a_fleet_of_one_or_two_reports_absent_neighbours():
         np.testing.assert_array_equal(near[:, n - 1], np.tile([1.0, 0.0, 0.0, 1.0], (n, 1)))  # the missing slot
         if n == 2:
             assert (near[:, 0, 0] < 1.0).all()  # the other robot is heard
+
+
+# --- the compiled kernel against the plain numpy reference (the implementation it replaced) ----------------
+
+def reference_observation(brains) -> np.ndarray:
+    from zenfleet.robot_agent import observation as ob
+    from zenfleet.robot_io.actions import N_ACTIONS
+
+    f, w, poses, tick = brains.frame, brains.cfg.world, brains.odom, brains.tick
+    n_rows = len(brains.ids)
+    half, size = w.arena.size_m / 2, w.arena.size_m
+    obs = np.zeros((n_rows, spec.OBS_DIM))
+    s = spec.SLICES
+    sector = ob.sector_of_beam(f.lidar_m.shape[1])
+    order = np.argsort(sector, kind="stable")
+    obs[:, s["lidar_sectors"]] = np.minimum.reduceat(f.lidar_m[:, order], np.searchsorted(
+        sector[order], np.arange(spec.N_SECTORS)), axis=1) / w.lidar.max_range_m
+    obs[:, s["odom_xy"]] = np.clip(poses[:, :2] / half, -1, 1)
+    obs[:, s["odom_heading"]] = np.column_stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])])
+    step = w.ctrl_dt_s
+    obs[:, s["odom_motion"]] = np.clip(f.odom_delta / [w.robot.forward_speed_mps * step,
+                                                       w.robot.turn_rate_radps * step], -1, 1)
+    obs[:, s["imu"]] = np.clip(np.column_stack([f.gyro_radps / w.robot.turn_rate_radps,
+                                                f.accel_mps2[:, 0] / ob.ACCEL_SCALE_MPS2]), -1, 1)
+    hist = np.zeros((n_rows, spec.HISTORY, N_ACTIONS))
+    r_idx, h_idx = np.nonzero(brains.history >= 0)
+    hist[r_idx, h_idx, brains.history[r_idx, h_idx]] = 1.0
+    obs[:, s["action_history"]] = hist.reshape(n_rows, -1)
+    obs[:, s["neighbours_heard"]] = np.clip(brains.heard_now / np.maximum(brains.in_degree, 1), 0, 1)[:, None]
+
+    def relative(xy):
+        d = xy - poses[:, None, :2]
+        return np.hypot(d[..., 0], d[..., 1]), np.arctan2(d[..., 1], d[..., 0]) - poses[:, None, 2]
+
+    memory = brains.cfg.comm.neighbour_memory_ticks
+    recent = brains.neighbours.recent(tick, memory)
+    recent[np.arange(n_rows), brains.ids] = False
+    dist, bearing = relative(brains.neighbours.pose[..., :2])
+    dist = np.where(recent, dist, np.inf)
+    order = np.argsort(dist, axis=1, kind="stable")[:, :2]
+    rows = np.arange(n_rows)[:, None]
+    d, b = dist[rows, order], bearing[rows, order]
+    age = (tick[:, None] - brains.neighbours.heard_tick[rows, order]) / memory
+    present = np.isfinite(d)
+    obs[:, s["neighbours_near"]] = np.stack(
+        [np.where(present, np.clip(d / size, 0, 1), 1.0), np.where(present, np.cos(b), 0.0),
+         np.where(present, np.sin(b), 0.0), np.where(present, np.clip(age, 0, 1), 1.0)], axis=-1).reshape(n_rows, 8)
+    c, sn = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
+    points = np.stack([poses[:, 0:1] + c * ob.PATCH_X - sn * ob.PATCH_Y,
+                       poses[:, 1:2] + sn * ob.PATCH_X + c * ob.PATCH_Y], axis=-1)
+    g = brains.grid
+    pr, pc = g.cell_of(points)
+    ok = g.contains(pr, pc)
+    values = np.tanh(brains.maps.logodds[np.arange(n_rows)[:, None], np.where(ok, pr * g.nx + pc, 0)] / 2)
+    obs[:, s["map_patch"]] = np.where(ok, values, 1.0)
+    boxes = brains.boxes
+    target = boxes.target(poses)
+    has = target >= 0
+    k = np.maximum(target, 0)
+    box_xy = boxes.xy[np.arange(n_rows), k]
+    bd, bb = relative(box_xy[:, None, :])
+    bd, bb = bd[:, 0], bb[:, 0]
+    b_age = np.clip((tick - boxes.seen_tick[np.arange(n_rows), k]) / ob.BOX_AGE_SCALE_TICKS, 0, 1)
+    obs[:, s["target_box"]] = np.column_stack([has.astype(float), np.where(has, np.clip(bd / size, 0, 1), 1.0),
+                                               np.where(has, np.cos(bb), 0.0), np.where(has, np.sin(bb), 0.0),
+                                               np.where(has, b_age, 1.0)])
+    to_goal = boxes.goal_xy[k] - box_xy
+    direction = np.arctan2(to_goal[:, 1], to_goal[:, 0]) - poses[:, 2]
+    obs[:, s["target_goal"]] = np.column_stack([np.where(has, np.cos(direction), 0.0),
+                                                np.where(has, np.sin(direction), 0.0),
+                                                np.where(has, np.clip(np.hypot(*to_goal.T) / size, 0, 1), 1.0)])
+    obs[:, s["episode_clock"]] = np.minimum(tick / w.episode_steps, 1.0)[:, None]
+    return obs.astype(np.float32)
+
+
+def test_the_observation_kernel_matches_the_numpy_reference():
+    """A baseline episode's observations, every robot and tick: within a float32 step of the reference (the two
+    libraries' trigonometry may differ in the last bit), with neighbours, boxes and the map all exercised."""
+    cfg = make_config("policy.kind=baseline", "seed=2")
+    env = FleetEnv(cfg)
+    env.reset(2)
+    ctrl = make_controller(cfg, env.n)
+    rngs = [robot_rng(2, i) for i in range(env.n)]
+    boxes_known = neighbours_heard = 0
+    for _ in range(200):
+        ref = reference_observation(env.brains)
+        assert np.allclose(env.obs, ref, atol=2e-6, rtol=0), np.abs(env.obs - ref).max()
+        boxes_known += int(env.obs[:, spec.SLICES["target_box"].start].sum())
+        neighbours_heard += int((env.obs[:, spec.SLICES["neighbours_near"].start] < 1).sum())
+        d = ctrl.decide(env.brains.view(), env.obs, np.stack([r.random(N_UNIFORMS) for r in rngs]))
+        env.step_arrays(d.actions, d.intents, d.forget)
+    assert boxes_known > 50 and neighbours_heard > 500

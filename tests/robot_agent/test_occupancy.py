@@ -9,11 +9,12 @@ from tests.conftest import make_config
 from tests.world_server.helpers import boxes_far, parked
 from zenfleet.comm.ledger import MessageLedger
 from zenfleet.comm.local import LocalTransport
-from zenfleet.comm.messages import MessageLimits, encode_robot_message
+from zenfleet.comm.messages import MessageLimits
 from zenfleet.comm.receive import ReceivePath
 from zenfleet.grid import arena_grid
-from zenfleet.robot_agent.brain import RobotBrains
+from zenfleet.robot_agent.brain import Decision, RobotBrains
 from zenfleet.robot_agent.occupancy import OccupancyMaps
+from zenfleet.robot_io.frame import SensorFrame
 from zenfleet.topologies import build_topology
 from zenfleet.world_server.world import World
 
@@ -76,11 +77,19 @@ def test_merge_adopts_more_confident_values_only_and_echo_does_not_inflate():
 
 
 def _gossip_first_tick(topology: str, observer: int, cell: int, max_ticks: int = 15) -> int:
-    """Only robot 0 knows `cell`; robots gossip each tick (messages arrive the next tick)."""
+    """Only robot 0 knows `cell`; robots gossip each tick (messages arrive the next tick). Their scans see
+    nothing of the map (they stand far off it), so only messages change it."""
     cfg = make_config(f"topology.name={topology}")
     topo = build_topology(cfg.topology, 10)
     brains = RobotBrains(cfg, np.arange(10))
-    brains.odom = np.zeros((10, 3))
+    n_beams, n_boxes = cfg.world.lidar.n_beams, len(cfg.world.goal_zones)
+
+    def frame(tick: int) -> SensorFrame:
+        return SensorFrame(tick, 0.2 * tick, np.full((10, n_beams), cfg.world.lidar.max_range_m),
+                           np.tile([100.0, 100.0, 0.0], (10, 1)), np.zeros((10, 2)), np.zeros(10), np.zeros((10, 2)),
+                           np.zeros((10, n_boxes), bool), np.zeros((10, n_boxes)), np.zeros((10, n_boxes)))
+
+    brains.perceive([[] for _ in range(10)], frame(0))
     brains.maps.logodds[0, cell] = 4.0
     grid = arena_grid(cfg.world)
     ledger = MessageLedger(10)
@@ -88,11 +97,9 @@ def _gossip_first_tick(topology: str, observer: int, cell: int, max_ticks: int =
     transport = LocalTransport(path, topo.adjacency)
     alive = np.ones(10, dtype=bool)
     for tick in range(max_ticks):
-        for i in range(10):
-            transport.publish(i, encode_robot_message(brains.compose(i, tick, tick * 0.2)), alive)
-        for i, msgs in enumerate(transport.deliver(tick + 1, alive)):
-            for msg in msgs:
-                brains.hear(i, msg)
+        for i, payload in enumerate(brains.respond(Decision(np.full(10, 3), np.full(10, -1)))):
+            transport.publish(i, payload, alive)
+        brains.perceive(transport.deliver(tick + 1, alive), frame(tick + 1))
         if brains.maps.logodds[observer, cell] > 1.0:
             return tick + 1
     return -1

@@ -57,9 +57,9 @@ def _episode(seed: int, ticks: int = 80, topology: str = "mh"):
     rngs = [robot_rng(seed, i) for i in range(env.n)]
     trace = []
     for _ in range(ticks):
-        acts, intents = ctrl.act(env.brains, env.frame, env.obs, np.stack([r.random(N_UNIFORMS) for r in rngs]))
-        env.step_arrays(acts, intents)
-        trace.append((acts.copy(), env.obs.copy()))
+        d = ctrl.decide(env.brains.view(), env.obs, np.stack([r.random(N_UNIFORMS) for r in rngs]))
+        env.step_arrays(d.actions, d.intents, d.forget)
+        trace.append((d.actions.copy(), env.obs.copy()))
     return env, trace
 
 
@@ -108,8 +108,8 @@ def test_map_accuracy_rises_as_robots_explore():
     rngs = [robot_rng(3, i) for i in range(env.n)]
     acc = [env.metrics()["map_accuracy"]]
     for t in range(1, 101):
-        acts, intents = ctrl.act(env.brains, env.frame, env.obs, np.stack([r.random(N_UNIFORMS) for r in rngs]))
-        env.step_arrays(acts, intents)
+        d = ctrl.decide(env.brains.view(), env.obs, np.stack([r.random(N_UNIFORMS) for r in rngs]))
+        env.step_arrays(d.actions, d.intents, d.forget)
         if t in (10, 100):
             acc.append(env.metrics()["map_accuracy"])
     assert acc[0] < acc[1] < acc[2], acc

@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import msgpack
 import numpy as np
@@ -35,9 +36,9 @@ class _Invalid(Exception):
 
 # --- robot -> neighbours ---------------------------------------------------------------------------------
 
-@dataclass(frozen=True)
-class BoxSighting:
-    """What a robot believes about a box: its position (shared arena frame) and how old that belief is."""
+class BoxSighting(NamedTuple):
+    """What a robot believes about a box: its position (shared arena frame) and how old that belief is (a
+    named tuple: messages carry a few of these every tick, and tuples are cheap to build)."""
 
     box: int
     x_m: float
@@ -63,13 +64,35 @@ class RobotMessage:
 
 def encode_robot_message(m: RobotMessage) -> bytes:
     width = 2 if (len(m.cells) == 0 or int(m.cells.max()) < 65536) else 4
-    cells = np.asarray(m.cells, dtype="<u2" if width == 2 else "<u4").tobytes()
-    return msgpack.packb(
-        {"v": PROTOCOL_VERSION, "t": "msg", "s": m.sender, "k": m.tick, "ts": m.time_s, "p": list(m.pose),
-         "w": width, "c": cells, "q": np.asarray(m.values, dtype=np.int8).tobytes(),
-         "b": [[b.box, b.x_m, b.y_m, b.age_ticks] for b in m.boxes], "i": m.intent},
+    return robot_message_head(m.sender, m.tick, m.time_s, m.pose, m.boxes, m.intent, width) + robot_message_cells(
+        m.cells, m.values, width)
+
+
+def robot_message_head(sender: int, tick: int, time_s: float, pose, boxes: tuple[BoxSighting, ...], intent: int,
+                       width: int) -> bytes:
+    """A robot message without its map cells: the map header for all 11 fields and the first 9 of them. Its
+    length fixes how many cells fit the budget (max_cells_within); robot_message_cells completes it."""
+    head = msgpack.packb(
+        {"v": PROTOCOL_VERSION, "t": "msg", "s": sender, "k": tick, "ts": time_s, "p": list(pose), "w": width,
+         "b": [[b.box, b.x_m, b.y_m, b.age_ticks] for b in boxes], "i": intent},
         use_bin_type=True, use_single_float=True,
     )
+    return _MAP_OF_11 + head[1:]  # a fixmap of 9 entries becomes one of 11: the cells and values follow
+
+
+_MAP_OF_11 = bytes([0x80 | 11])
+
+
+def robot_message_cells(cells: np.ndarray, values: np.ndarray, width: int) -> bytes:
+    """The last two fields of a robot message: flat cell indices (little-endian, `width` bytes) and int8 values."""
+    raw_cells = np.asarray(cells, dtype="<u2" if width == 2 else "<u4").tobytes()
+    return b"\xa1c" + _bin_header(len(raw_cells)) + raw_cells + b"\xa1q" + _bin_header(len(values)) + np.asarray(
+        values, dtype=np.int8).tobytes()
+
+
+def _bin_header(n: int) -> bytes:
+    """msgpack's header of a bin of n bytes (what packb writes for bytes; n < 65536 here)."""
+    return b"\xc4" + n.to_bytes(1, "big") if n < 256 else b"\xc5" + n.to_bytes(2, "big")
 
 
 @dataclass(frozen=True)
@@ -101,8 +124,7 @@ def decode_robot_message(payload: bytes, owner: int, limits: MessageLimits) -> R
     """A validated RobotMessage, or Rejected. `owner` is the robot whose key the payload arrived on: a
     message claiming another sender is a spoof."""
     try:
-        d = _unpack(payload, limits.max_bytes, "msg")
-        _only_keys(d, {"v", "t", "s", "k", "ts", "p", "w", "c", "q", "b", "i"})
+        d = _unpack(payload, limits.max_bytes, "msg", _MSG_KEYS)
         sender = _int(d, "s", 0, limits.n_robots - 1)
         tick = _int(d, "k", 0, 2**40)
         time_s = _float(d, "ts")
@@ -131,26 +153,39 @@ def _boxes(d: dict, n_boxes: int) -> tuple[BoxSighting, ...]:
     if len(raw) > n_boxes:
         raise _Invalid("shape", "more box sightings than boxes")
     out = []
-    for entry in raw:
-        if not isinstance(entry, list) or len(entry) != 4:
+    for entry in raw:  # type() checks: msgpack yields exact ints and floats (and bools, which are not numbers here)
+        if type(entry) is not list or len(entry) != 4:
             raise _Invalid("shape", "a box sighting is [box, x, y, age]")
         box, x, y, age = entry
-        if not _is_int(box) or not 0 <= box < n_boxes or not _is_int(age) or age < 0:
+        if type(box) is not int or not 0 <= box < n_boxes or type(age) is not int or age < 0:
             raise _Invalid("out_of_range", "box id or age")
-        if not _is_num(x) or not _is_num(y):
+        if type(x) not in _NUMBERS or type(y) not in _NUMBERS:
             raise _Invalid("type", "box position")
         if not (math.isfinite(x) and math.isfinite(y)):
             raise _Invalid("non_finite", "box position")
-        out.append(BoxSighting(int(box), float(x), float(y), int(age)))
+        out.append(BoxSighting(box, float(x), float(y), age))
     return tuple(out)
+
+
+_NUMBERS = (int, float)
 
 
 def max_cells_within(m: RobotMessage, budget_bytes: int, n_cells: int) -> int:
     """How many map cells fit in `m` (its other fields as they are) within `budget_bytes`, for a map of
     `n_cells` cells (2-byte indices up to 65536 cells, else 4)."""
-    base = len(encode_robot_message(RobotMessage(m.sender, m.tick, m.time_s, m.pose, boxes=m.boxes,
-                                                 intent=m.intent)))
-    width = 2 if n_cells <= 65536 else 4
+    width = cell_width(n_cells)
+    head = robot_message_head(m.sender, m.tick, m.time_s, m.pose, m.boxes, m.intent, width)
+    return cells_within(len(head), budget_bytes, width)
+
+
+def cell_width(n_cells: int) -> int:
+    """Bytes per cell index on the wire for a map of n_cells."""
+    return 2 if n_cells <= 65536 else 4
+
+
+def cells_within(head_bytes: int, budget_bytes: int, width: int) -> int:
+    """How many cells a message whose head (robot_message_head) has `head_bytes` can carry within the budget."""
+    base = head_bytes + 8  # two one-letter keys and two empty bins, 2 bytes each
 
     def size(n: int) -> int:  # each bin header grows from 2 to 3 bytes past 255 bytes of content
         return base + (width + 1) * n + (1 if width * n > 255 else 0) + (1 if n > 255 else 0)
@@ -176,8 +211,7 @@ def encode_action(a: ActionCommand) -> bytes:
 
 def decode_action(payload: bytes, owner: int, n_robots: int) -> ActionCommand | Rejected:
     try:
-        d = _unpack(payload, 256, "action")
-        _only_keys(d, {"v", "t", "r", "k", "a"})
+        d = _unpack(payload, 256, "action", _ACTION_KEYS)
         robot = _int(d, "r", 0, n_robots - 1)
         cmd = ActionCommand(robot, _int(d, "k", 0, 2**40), _int(d, "a", 0, N_ACTIONS - 1))
     except _Invalid as exc:
@@ -220,8 +254,7 @@ def encode_sensors(s: SensorBundle) -> bytes:
 
 def decode_sensors(payload: bytes, owner: int, n_beams: int, n_boxes: int) -> SensorBundle | Rejected:
     try:
-        d = _unpack(payload, 64 + 8 * (n_beams + 8 + 3 * n_boxes) + 64 * len(SENSOR_ARRAYS), "sensors")
-        _only_keys(d, {"v", "t", "r", "k", "ts", "g", "bv", "f", "a", *SENSOR_ARRAYS})
+        d = _unpack(payload, 64 + 8 * (n_beams + 8 + 3 * n_boxes) + 64 * len(SENSOR_ARRAYS), "sensors", _SENSOR_KEYS)
         if not isinstance(d["f"], bool):
             raise _Invalid("type", "f")
         acted = d["a"]
@@ -279,8 +312,7 @@ def report_max_bytes(n_robots: int, n_cells: int) -> int:
 
 def decode_report(payload: bytes, owner: int, n_robots: int, n_cells: int) -> RobotReport | Rejected:
     try:
-        d = _unpack(payload, report_max_bytes(n_robots, n_cells), "report")
-        _only_keys(d, {"v", "t", "r", "k", "m", "rc", "sn", "rj"})
+        d = _unpack(payload, report_max_bytes(n_robots, n_cells), "report", _REPORT_KEYS)
         robot = _int(d, "r", 0, n_robots - 1)
         tick = _int(d, "k", 0, 2**40)
         raw_map, raw_rc, raw_sn = _bytes(d, "m"), _bytes(d, "rc"), _bytes(d, "sn")
@@ -322,8 +354,7 @@ def encode_control(c: ControlMessage) -> bytes:
 
 def decode_control(payload: bytes) -> ControlMessage | Rejected:
     try:
-        d = _unpack(payload, 4096, "control")
-        _only_keys(d, {"v", "t", "n", "c", "a"})
+        d = _unpack(payload, 4096, "control", _CONTROL_KEYS)
         seq = _int(d, "n", 0, 2**62)
         command = _field(d, "c", str)
         if not _COMMAND.fullmatch(command):
@@ -356,33 +387,39 @@ def _check_arg(value, depth: int = 0) -> None:
 
 # --- decoding helpers ------------------------------------------------------------------------------------
 
-def _unpack(payload: bytes, max_bytes: int, kind: str) -> dict:
+_MSG_KEYS = frozenset({"v", "t", "s", "k", "ts", "p", "w", "c", "q", "b", "i"})
+_ACTION_KEYS = frozenset({"v", "t", "r", "k", "a"})
+_SENSOR_KEYS = frozenset({"v", "t", "r", "k", "ts", "g", "bv", "f", "a", *SENSOR_ARRAYS})
+_REPORT_KEYS = frozenset({"v", "t", "r", "k", "m", "rc", "sn", "rj"})
+_CONTROL_KEYS = frozenset({"v", "t", "n", "c", "a"})
+
+
+def _unpack(payload: bytes, max_bytes: int, kind: str, allowed: frozenset[str]) -> dict:
+    """The payload's map, checked for size, form, version, kind and exactly the `allowed` keys (in that order:
+    the first problem names the reason)."""
     if not isinstance(payload, bytes | bytearray | memoryview):
         raise _Invalid("type", "payload is not bytes")
     if len(payload) > max_bytes:
         raise _Invalid("too_large", f"{len(payload)} > {max_bytes} bytes")
     try:
-        d = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
+        d = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises many types (ExtraData, FormatError, ValueError, ...)
         raise _Invalid("malformed", type(exc).__name__) from None
     if not isinstance(d, dict):
         raise _Invalid("malformed", "not a map")
-    if not all(isinstance(k, str) for k in d):
+    same_keys = d.keys() == allowed  # then every key is a string (the common case: one set comparison)
+    if not same_keys and not all(isinstance(k, str) for k in d):
         raise _Invalid("type", "map keys must be strings")
     if not _is_int(d.get("v")) or d.get("v") != PROTOCOL_VERSION:
         raise _Invalid("version", f"version {d.get('v')!r}, expected {PROTOCOL_VERSION}")
     if d.get("t") != kind:
         raise _Invalid("kind", f"kind {d.get('t')!r}, expected {kind!r}")
+    if not same_keys:
+        missing = allowed - d.keys()
+        if missing:
+            raise _Invalid("missing_field", sorted(missing)[0])
+        raise _Invalid("unknown_field", sorted(d.keys() - allowed)[0])
     return d
-
-
-def _only_keys(d: dict, allowed: set[str]) -> None:
-    missing = allowed - set(d)
-    if missing:
-        raise _Invalid("missing_field", sorted(missing)[0])
-    extra = set(d) - allowed
-    if extra:
-        raise _Invalid("unknown_field", sorted(extra)[0])
 
 
 def _field(d: dict, key: str, kind: type):

@@ -13,9 +13,8 @@ import math
 import numpy as np
 
 from zenfleet.config.schema import Config
-from zenfleet.robot_agent.brain import RobotBrains
+from zenfleet.robot_agent.brain import Decision, RobotView
 from zenfleet.robot_io.actions import Action
-from zenfleet.robot_io.frame import SensorFrame
 
 FRONT_DEG = 25.0
 AVOID_M = 0.28  # turn away when anything is this close ahead (ranges from the robot centre)
@@ -60,20 +59,20 @@ class BaselineController:
         self.backoff[:] = 0
         self.progress_tick[:] = 0
 
-    def act(self, brains: RobotBrains, frame: SensorFrame, obs: np.ndarray, uniforms: np.ndarray
-            ) -> tuple[np.ndarray, np.ndarray]:
-        n = len(brains.ids)
+    def decide(self, view: RobotView, obs: np.ndarray, uniforms: np.ndarray) -> Decision:
+        n = len(view.ids)
         actions = np.full(n, int(Action.STOP))
-        in_goal = brains.boxes.in_goal()
+        self._stale = np.zeros(view.box_seen_tick.shape, dtype=bool)
         for r in range(n):
-            actions[r] = self._act_one(r, brains, frame.lidar_m[r], frame.box_visible[r], in_goal[r], uniforms[r])
-        return actions, self.target.copy()
+            actions[r] = self._act_one(r, view, view.lidar_m[r], view.box_visible[r], view.box_in_goal[r],
+                                       uniforms[r])
+        return Decision(actions, self.target.copy(), self._stale)
 
     # --- per robot -------------------------------------------------------------------------------------
 
-    def _act_one(self, r, brains, lidar, visible, in_goal, u) -> int:
-        tick = int(brains.tick[r])
-        pose = brains.odom[r]
+    def _act_one(self, r, view, lidar, visible, in_goal, u) -> int:
+        tick = int(view.tick[r])
+        pose = view.pose[r]
         if self.backoff[r] > 0:
             self.backoff[r] -= 1
             return int(Action.REVERSE) if self.backoff[r] % 3 else int(Action.TURN_LEFT if u[1] < 0.5
@@ -83,11 +82,11 @@ class BaselineController:
             self.pushing[r] = False
             self.explore_goal[r] = np.nan
             return int(Action.REVERSE)
-        self._choose_target(r, brains, pose, visible, in_goal, tick)
+        self._choose_target(r, view, pose, visible, in_goal, tick)
         if self.target[r] >= 0:
-            return self._push(r, brains, pose, lidar)
+            return self._push(r, view, pose, lidar)
         self.pushing[r] = False
-        return self._explore(r, brains, pose, lidar, tick, u)
+        return self._explore(r, view, pose, lidar, tick, u)
 
     def _stuck(self, r, pose, tick) -> bool:
         """No progress (position or heading) for STUCK_TICKS while trying to move."""
@@ -99,31 +98,31 @@ class BaselineController:
             return False
         return tick - self.progress_tick[r] > STUCK_TICKS
 
-    def _choose_target(self, r, brains, pose, visible, in_goal, tick) -> None:
-        boxes = brains.boxes
-        known = boxes.seen_tick[r] >= 0
+    def _choose_target(self, r, view, pose, visible, in_goal, tick) -> None:
+        box_xy = view.box_xy
+        known = view.box_seen_tick[r] >= 0
         k = self.target[r]
         if k >= 0:
-            d = np.hypot(*(boxes.xy[r, k] - pose[:2]))
-            near_goal = np.hypot(*(boxes.xy[r, k] - boxes.goal_xy[k])) < GOAL_DEPTH_M
+            d = np.hypot(*(box_xy[r, k] - pose[:2]))
+            near_goal = np.hypot(*(box_xy[r, k] - view.goal_xy[k])) < GOAL_DEPTH_M
             if not known[k] or near_goal:
                 if near_goal and self.pushing[r]:
                     self.backoff[r] = 3  # leave the delivered box where it is
                 self._release(r)
-            elif d < FORGET_BOX_M and not visible[k] and abs(self._bearing(pose, boxes.xy[r, k])) < 0.6:
-                boxes.seen_tick[r, k] = -1  # it should be right ahead and is not: the belief is stale
+            elif d < FORGET_BOX_M and not visible[k] and abs(self._bearing(pose, box_xy[r, k])) < 0.6:
+                self._stale[r, k] = True  # it should be right ahead and is not: the belief is stale
                 self._release(r)
-        claims = self._claims(r, brains, tick)
+        claims = self._claims(r, view)
         k = self.target[r]
         if k >= 0:
-            mine = np.hypot(*(boxes.xy[r, k] - pose[:2]))
-            closer = [j for j in claims[k] if np.hypot(*(boxes.xy[r, k] - brains.neighbours.pose[r, j, :2])) < mine]
+            mine = np.hypot(*(box_xy[r, k] - pose[:2]))
+            closer = [j for j in claims[k] if np.hypot(*(box_xy[r, k] - view.neighbour_pose[r, j, :2])) < mine]
             if len(closer) >= MAX_PUSHERS:
                 self._release(r)
         if self.target[r] < 0:
             free = [k for k in np.flatnonzero(known & ~in_goal) if len(claims[k]) < MAX_PUSHERS]
             if free:
-                dists = [np.hypot(*(boxes.xy[r, k] - pose[:2])) for k in free]
+                dists = [np.hypot(*(box_xy[r, k] - pose[:2])) for k in free]
                 self.target[r] = free[int(np.argmin(dists))]
                 self.pushing[r] = False
 
@@ -131,22 +130,21 @@ class BaselineController:
         self.target[r] = -1
         self.pushing[r] = False
 
-    def _claims(self, r, brains, tick) -> list[list[int]]:
-        nb = brains.neighbours
-        recent = nb.recent(tick, self.cfg.comm.neighbour_memory_ticks)[r]
-        recent[brains.ids[r]] = False
-        out: list[list[int]] = [[] for _ in range(brains.boxes.xy.shape[1])]
-        for j in np.flatnonzero(recent & (nb.intent[r] >= 0)):
-            out[int(nb.intent[r, j])].append(int(j))
+    def _claims(self, r, view) -> list[list[int]]:
+        """Per box, the neighbours heard recently that say they work on it."""
+        intent = view.neighbour_intent[r]
+        out: list[list[int]] = [[] for _ in range(view.box_xy.shape[1])]
+        for j in np.flatnonzero(view.neighbour_recent[r] & (intent >= 0)):
+            out[int(intent[j])].append(int(j))
         return out
 
-    def _push(self, r, brains, pose, lidar) -> int:
+    def _push(self, r, view, pose, lidar) -> int:
         k = self.target[r]
-        box = brains.boxes.xy[r, k]
-        goal = brains.boxes.goal_xy[k]
+        box = view.box_xy[r, k]
+        goal = view.goal_xy[k]
         u = (goal - box) / max(np.hypot(*(goal - box)), 1e-6)
         normal = np.array([-u[1], u[0]])
-        slot = self._slot(r, brains, k)
+        slot = self._slot(r, view, k)
         behind = box - u * (self.half_diag + self.radius + 0.06) + normal * slot
         rel = pose[:2] - box
         box_dist = np.hypot(*rel)
@@ -175,25 +173,25 @@ class BaselineController:
             waypoint = box + normal * side * (self.half_diag + self.radius + 0.25) - u * 0.2
         return self._steer(pose, waypoint, lidar, ignore=(box, self.half_diag + 0.1))
 
-    def _slot(self, r, brains, k) -> float:
+    def _slot(self, r, view, k) -> float:
         """Lateral offset behind the box: 0 alone, +-0.12 m (by robot id) when another robot pushes it too."""
-        others = self._claims(r, brains, int(brains.tick[r]))[k]
+        others = self._claims(r, view)[k]
         if not others:
             return 0.0
-        me = int(brains.ids[r])
+        me = int(view.ids[r])
         return 0.12 if me < min(others) else -0.12
 
-    def _explore(self, r, brains, pose, lidar, tick, u) -> int:
+    def _explore(self, r, view, pose, lidar, tick, u) -> int:
         goal = self.explore_goal[r]
         reached = not np.isnan(goal[0]) and np.hypot(*(goal - pose[:2])) < 0.4
         if np.isnan(goal[0]) or reached or tick >= self.replan_at[r]:
-            self.explore_goal[r] = self._frontier(r, brains, pose, tick, u)
+            self.explore_goal[r] = self._frontier(r, view, pose, u)
             self.replan_at[r] = tick + REPLAN_TICKS
         return self._steer(pose, self.explore_goal[r], lidar)
 
-    def _frontier(self, r, brains, pose, tick, u) -> np.ndarray:
-        g = brains.grid
-        cls = brains.maps.classes(r).reshape(g.ny, g.nx)
+    def _frontier(self, r, view, pose, u) -> np.ndarray:
+        g = view.grid
+        cls = view.map_classes(r).reshape(g.ny, g.nx)
         free = cls < 0
         unknown = cls == 0
         near_unknown = np.zeros_like(unknown)
@@ -208,11 +206,8 @@ class BaselineController:
         xs, ys = g.cell_centres()
         cells = np.column_stack([xs[cols], ys[rows]])
         score = np.hypot(*(cells - pose[:2]).T)
-        nb = brains.neighbours
-        recent = nb.recent(tick, self.cfg.comm.neighbour_memory_ticks)[r]
-        recent[brains.ids[r]] = False
-        for j in np.flatnonzero(recent):
-            score = score + 2.0 * np.exp(-np.hypot(*(cells - nb.pose[r, j, :2]).T) / 1.0)
+        for j in np.flatnonzero(view.neighbour_recent[r]):
+            score = score + 2.0 * np.exp(-np.hypot(*(cells - view.neighbour_pose[r, j, :2]).T) / 1.0)
         return cells[int(np.argmin(score))]
 
     # --- motion primitives -----------------------------------------------------------------------------

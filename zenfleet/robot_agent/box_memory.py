@@ -18,22 +18,29 @@ class BoxMemory:
         self.xy = np.zeros((n_rows, n_boxes, 2))
         self.seen_tick = np.full((n_rows, n_boxes), -1, dtype=np.int64)
         bounds = np.array([z.rect.bounds for z in zones])
-        self._zone_lo = bounds[:, [0, 2]]
-        self._zone_hi = bounds[:, [1, 3]]
+        self.zone_lo = bounds[:, [0, 2]]
+        self.zone_hi = bounds[:, [1, 3]]
         self.goal_xy = np.array([[z.x_m, z.y_m] for z in zones])
 
     def reset(self, rows=slice(None)) -> None:
         self.xy[rows] = 0.0
         self.seen_tick[rows] = -1
 
-    def observe(self, poses: np.ndarray, visible: np.ndarray, range_m: np.ndarray, bearing: np.ndarray,
-                tick: np.ndarray) -> None:
-        """Own detections (rows, boxes) placed in the arena frame from each robot's odometry pose; tick (R,)."""
+    def observe(self, rows: np.ndarray, poses: np.ndarray, visible: np.ndarray, range_m: np.ndarray,
+                bearing: np.ndarray, tick: np.ndarray) -> None:
+        """Own detections of robot rows `rows` (one row of poses, visible, ... each) placed in the arena frame
+        from each robot's odometry pose at its tick."""
         heading = poses[:, 2:3] + bearing
         x = poses[:, 0:1] + range_m * np.cos(heading)
         y = poses[:, 1:2] + range_m * np.sin(heading)
-        self.xy[visible] = np.stack([x, y], axis=-1)[visible]
-        self.seen_tick[:] = np.where(visible, np.asarray(tick).reshape(-1, 1), self.seen_tick)
+        xy, seen = self.xy[rows], self.seen_tick[rows]
+        xy[visible] = np.stack([x, y], axis=-1)[visible]
+        self.xy[rows] = xy
+        self.seen_tick[rows] = np.where(visible, np.asarray(tick).reshape(-1, 1), seen)
+
+    def forget(self, stale: np.ndarray) -> None:
+        """Drop the beliefs marked (rows, boxes) stale: a controller found the box missing where it should be."""
+        self.seen_tick[stale] = -1
 
     def hear(self, row: int, sightings: tuple[BoxSighting, ...], sent_tick: int) -> None:
         for s in sightings:
@@ -49,7 +56,7 @@ class BoxMemory:
 
     def in_goal(self) -> np.ndarray:
         """(R, boxes): the believed position lies inside the box's own goal zone."""
-        return ((self.xy >= self._zone_lo) & (self.xy <= self._zone_hi)).all(axis=-1)
+        return ((self.xy >= self.zone_lo) & (self.xy <= self.zone_hi)).all(axis=-1)
 
     def target(self, poses: np.ndarray) -> np.ndarray:
         """(R,) the nearest known box not believed delivered, -1 if none."""

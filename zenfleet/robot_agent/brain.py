@@ -1,26 +1,72 @@
-"""The robot core, transport-free: map, memories, observation, messages and energy of R robots.
+"""The robot core, transport-free: map, memories, observation and messages of R robots, and their one step.
 
-One control step of a robot, in both the twin and the robot process:
-  1. `hear` each message its neighbours sent last tick (map delta, pose, boxes, intent);
-  2. `sense` this tick's readings (scan into the map, box detections into memory);
-  3. `observation` -> the controller picks an action -> `remember_action`;
-  4. `compose` this tick's message (what it newly learned, within the byte budget) for the neighbours.
-"""
+A robot's control step, the same in its own process (R = 1) and in the twin (R = B x N), is `RobotBrains.step`:
+  1. `perceive`: hear the messages due now (map delta, pose, boxes, intent), take this tick's readings (scan
+     into the map, box detections into memory) and build the observation;
+  2. the controller decides (action, intent and any box belief to drop) from what `view` shows it;
+  3. `respond`: remember the action and compose this tick's message (what it newly learned, within the byte
+     budget) for the neighbours.
+A learning environment runs the same two halves with the learner's decision between them (a Gym-style env
+returns the observation before it is handed the action)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
 import numpy as np
 
-from zenfleet.comm.messages import RobotMessage, max_cells_within
+from zenfleet.comm.messages import RobotMessage, cell_width, cells_within, robot_message_cells, robot_message_head
 from zenfleet.config.schema import Config
-from zenfleet.grid import arena_grid
+from zenfleet.grid import GridSpec, arena_grid
 from zenfleet.robot_agent import observation as ob
 from zenfleet.robot_agent.box_memory import BoxMemory
 from zenfleet.robot_agent.neighbours import NeighbourTable
 from zenfleet.robot_agent.occupancy import OccupancyMaps
 from zenfleet.robot_io import observation_spec as spec
-from zenfleet.robot_io.actions import N_ACTIONS
 from zenfleet.robot_io.frame import SensorFrame
+
+
+@dataclass(frozen=True)
+class RobotView:
+    """What a controller may read of R robots (arrays shared with the brain: read, never write)."""
+
+    ids: np.ndarray  # (R,) robot ids
+    tick: np.ndarray  # (R,)
+    pose: np.ndarray  # (R, 3) odometry estimate
+    lidar_m: np.ndarray  # (R, beams)
+    box_visible: np.ndarray  # (R, boxes)
+    box_xy: np.ndarray  # (R, boxes, 2) believed positions
+    box_seen_tick: np.ndarray  # (R, boxes) tick of that belief, -1: unknown
+    box_in_goal: np.ndarray  # (R, boxes) believed inside its goal zone
+    goal_xy: np.ndarray  # (boxes, 2) goal zone centres
+    neighbour_pose: np.ndarray  # (R, N, 3) as last reported
+    neighbour_recent: np.ndarray  # (R, N) heard within comm.neighbour_memory_ticks (never the robot itself)
+    neighbour_intent: np.ndarray  # (R, N) the box each works on, -1: none
+    grid: GridSpec
+    maps: OccupancyMaps  # read through classes(row)
+
+    def map_classes(self, row: int) -> np.ndarray:
+        """(cells,) int8 of row's own map: +1 occupied, -1 free, 0 unknown."""
+        return self.maps.classes(row)
+
+
+@dataclass(frozen=True)
+class Decision:
+    """A controller's output for R robots: actions, intents (the box each works on, -1: none) and box beliefs to
+    drop (found stale: (R, boxes) bool, or None)."""
+
+    actions: np.ndarray
+    intents: np.ndarray
+    forget: np.ndarray | None = None
+
+
+class Controller(Protocol):
+    def reset(self) -> None: ...
+
+    def decide(self, view: RobotView, obs: np.ndarray, uniforms: np.ndarray) -> Decision:
+        """One decision per robot row; `uniforms` (R, N_UNIFORMS) are the robots' own random draws."""
 
 
 class RobotBrains:
@@ -41,6 +87,9 @@ class RobotBrains:
         self.odom = np.zeros((n_rows, 3))
         self.frame: SensorFrame | None = None
         self.tick = np.zeros(n_rows, dtype=np.int64)  # each row's tick (rows of different worlds differ)
+        self.obs = np.zeros((n_rows, spec.OBS_DIM), dtype=np.float32)
+        self._all_rows = np.arange(n_rows)
+        self._width = cell_width(self.maps.n_cells)
 
     def reset(self, rows=slice(None)) -> None:
         """Forget everything (of `rows` only, when given: one world of a batch)."""
@@ -51,103 +100,88 @@ class RobotBrains:
         self.heard_now[rows] = 0
         self.tick[rows] = 0
 
-    # --- one control step ------------------------------------------------------------------------------
+    # --- the step --------------------------------------------------------------------------------------
 
-    def hear(self, row: int, msg: RobotMessage) -> None:
+    def step(self, inbox: Sequence[Sequence[RobotMessage]], frame: SensorFrame, uniforms: np.ndarray,
+             controller: Controller) -> tuple[Decision, list[bytes]]:
+        """One control step of every row: its messages due now, its readings and its random draws in; its
+        decision and its message out (one payload per row)."""
+        obs = self.perceive(inbox, frame)
+        decision = controller.decide(self.view(), obs, uniforms)
+        return decision, self.respond(decision)
+
+    def perceive(self, inbox: Sequence[Sequence[RobotMessage]], frame: SensorFrame, rows=None) -> np.ndarray:
+        """Hear inbox[k] (row k's messages due now, in (tick, sender) order), sense `frame` (one row per robot;
+        its tick one number or one per row) and return the (R, 81) float32 observation of every row. With `rows`
+        (indices), only those rows perceive (inbox and frame are theirs alone); the others keep what they had."""
+        rows = self._all_rows if rows is None else np.asarray(rows, dtype=np.int64)
+        for r, messages in zip(rows, inbox, strict=True):
+            for msg in messages:
+                self._hear(int(r), msg)
+        self._hold(frame, rows)
+        self.maps.integrate(self.odom[rows], frame.lidar_m, self.cfg.world.lidar.max_range_m, rows)
+        self.boxes.observe(rows, self.odom[rows], frame.box_visible, frame.box_range_m, frame.box_bearing_rad,
+                           self.tick[rows])
+        self._observe(rows)
+        return self.obs.copy()
+
+    def respond(self, decision: Decision, rows: Sequence[int] | None = None) -> list[bytes]:
+        """Remember every row's action, drop the beliefs it found stale, and compose the message of `rows`
+        (default all; in index order) for this tick. Ends the tick."""
+        if decision.forget is not None:
+            self.boxes.forget(decision.forget)
+        self.history[:, 1:] = self.history[:, :-1]
+        self.history[:, 0] = decision.actions
+        rows = range(len(self.ids)) if rows is None else rows
+        return [self._compose(int(r), int(decision.intents[r])) for r in rows]
+
+    def view(self) -> RobotView:
+        nb = self.neighbours
+        recent = nb.recent(self.tick, self.cfg.comm.neighbour_memory_ticks)
+        recent[np.arange(len(self.ids)), self.ids] = False
+        f = self.frame
+        return RobotView(self.ids, self.tick, self.odom, f.lidar_m, f.box_visible, self.boxes.xy,
+                         self.boxes.seen_tick, self.boxes.in_goal(), self.boxes.goal_xy, nb.pose, recent, nb.intent,
+                         self.grid, self.maps)
+
+    # --- its parts -------------------------------------------------------------------------------------
+
+    def _hear(self, row: int, msg: RobotMessage) -> None:
         self.maps.merge(row, msg.cells, msg.values)
         self.neighbours.hear(row, msg)
         self.boxes.hear(row, msg.boxes, msg.tick)
         self.heard_now[row] += 1
 
-    def sense(self, frame: SensorFrame, tick) -> None:
-        """This tick's readings of these robots (a frame whose arrays have one row per robot here); `tick` is
-        one number, or one per row."""
-        self.frame = frame
-        self.tick = np.broadcast_to(np.asarray(tick, dtype=np.int64), (len(self.ids),)).copy()
-        self.odom = np.asarray(frame.odom_pose, dtype=float)
-        self.maps.integrate(self.odom, frame.lidar_m, self.cfg.world.lidar.max_range_m)
-        self.boxes.observe(self.odom, frame.box_visible, frame.box_range_m, frame.box_bearing_rad, self.tick)
+    def _hold(self, frame: SensorFrame, rows: np.ndarray) -> None:
+        """Keep these rows' readings (what the observation and the controllers read) and their tick and pose."""
+        if self.frame is None:
+            n = len(self.ids)
+            self.frame = SensorFrame(self.tick, 0.0, *(np.zeros((n, *np.shape(getattr(frame, k))[1:]),
+                                                                dtype=np.asarray(getattr(frame, k)).dtype)
+                                                       for k in SensorFrame.ARRAYS))
+        for k in SensorFrame.ARRAYS:
+            getattr(self.frame, k)[rows] = getattr(frame, k)
+        self.tick[rows] = frame.tick
+        self.odom[rows] = frame.odom_pose
 
-    def observation(self) -> np.ndarray:
-        """(R, 81) float32, layout in zenfleet/robot_agent/observation.py."""
-        f, w, poses, tick = self.frame, self.cfg.world, self.odom, self.tick
-        n_rows = len(self.ids)
-        half = w.arena.size_m / 2
-        obs = np.zeros((n_rows, spec.OBS_DIM))
-        s = spec.SLICES
-        obs[:, s["lidar_sectors"]] = ob.lidar_sectors(f.lidar_m, w.lidar.max_range_m)
-        obs[:, s["odom_xy"]] = np.clip(poses[:, :2] / half, -1, 1)
-        obs[:, s["odom_heading"]] = np.column_stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])])
+    def _observe(self, rows: np.ndarray) -> None:
+        f, w, g = self.frame, self.cfg.world, self.grid
         step = w.ctrl_dt_s
-        obs[:, s["odom_motion"]] = np.clip(f.odom_delta / [w.robot.forward_speed_mps * step,
-                                                           w.robot.turn_rate_radps * step], -1, 1)
-        obs[:, s["imu"]] = np.clip(np.column_stack([f.gyro_radps / w.robot.turn_rate_radps,
-                                                    f.accel_mps2[:, 0] / ob.ACCEL_SCALE_MPS2]), -1, 1)
-        hist = np.zeros((n_rows, spec.HISTORY, N_ACTIONS))
-        r_idx, h_idx = np.nonzero(self.history >= 0)
-        hist[r_idx, h_idx, self.history[r_idx, h_idx]] = 1.0
-        obs[:, s["action_history"]] = hist.reshape(n_rows, -1)
-        obs[:, s["neighbours_heard"]] = np.clip(self.heard_now / np.maximum(self.in_degree, 1), 0, 1)[:, None]
-        obs[:, s["neighbours_near"]] = self._neighbour_features(tick)
-        obs[:, s["map_patch"]] = self.maps.sample(np.arange(n_rows), ob.patch_points(poses))
-        box_f, goal_f = self._box_features(tick)
-        obs[:, s["target_box"]] = box_f
-        obs[:, s["target_goal"]] = goal_f
-        obs[:, s["episode_clock"]] = np.minimum(tick / w.episode_steps, 1.0)[:, None]
-        return obs.astype(np.float32)
+        ob.build_observations(
+            self.obs, rows, f.lidar_m, ob.sector_of_beam(f.lidar_m.shape[1]), w.lidar.max_range_m, self.odom,
+            f.odom_delta, f.gyro_radps, f.accel_mps2, self.history, self.heard_now, self.in_degree, self.ids,
+            self.neighbours.pose, self.neighbours.heard_tick, self.tick, self.cfg.comm.neighbour_memory_ticks,
+            self.maps.logodds, g.x0_m, g.y0_m, g.cell_m, g.nx, g.ny, self.boxes.xy, self.boxes.seen_tick,
+            self.boxes.zone_lo, self.boxes.zone_hi, self.boxes.goal_xy, w.arena.size_m / 2, w.arena.size_m,
+            w.robot.forward_speed_mps * step, w.robot.turn_rate_radps * step, w.robot.turn_rate_radps,
+            w.episode_steps)
 
-    def _neighbour_features(self, tick: int) -> np.ndarray:
-        memory = self.cfg.comm.neighbour_memory_ticks
-        recent = self.neighbours.recent(tick, memory)
-        recent[np.arange(len(self.ids)), self.ids] = False
-        dist, bearing = ob.relative(self.odom, self.neighbours.pose[..., :2])
-        dist = np.where(recent, dist, np.inf)
-        heard = self.neighbours.heard_tick
-        if dist.shape[1] < 2:  # a fleet of one: pad with absent neighbours
-            pad = 2 - dist.shape[1]
-            dist = np.pad(dist, ((0, 0), (0, pad)), constant_values=np.inf)
-            bearing = np.pad(bearing, ((0, 0), (0, pad)))
-            heard = np.pad(heard, ((0, 0), (0, pad)))
-        order = np.argsort(dist, axis=1, kind="stable")[:, :2]
-        rows = np.arange(len(self.ids))[:, None]
-        d, b = dist[rows, order], bearing[rows, order]
-        age = (tick[:, None] - heard[rows, order]) / memory
-        present = np.isfinite(d)
-        size = self.cfg.world.arena.size_m
-        feats = np.stack([np.where(present, np.clip(d / size, 0, 1), 1.0), np.where(present, np.cos(b), 0.0),
-                          np.where(present, np.sin(b), 0.0), np.where(present, np.clip(age, 0, 1), 1.0)], axis=-1)
-        return feats.reshape(len(self.ids), 8)
-
-    def _box_features(self, tick: int) -> tuple[np.ndarray, np.ndarray]:
-        n_rows, size = len(self.ids), self.cfg.world.arena.size_m
-        target = self.boxes.target(self.odom)
-        has = target >= 0
-        k = np.maximum(target, 0)
-        rows = np.arange(n_rows)
-        box_xy = self.boxes.xy[rows, k]
-        dist, bearing = ob.relative(self.odom, box_xy[:, None, :])
-        dist, bearing = dist[:, 0], bearing[:, 0]
-        age = np.clip((tick - self.boxes.seen_tick[rows, k]) / ob.BOX_AGE_SCALE_TICKS, 0, 1)
-        box_f = np.column_stack([has.astype(float), np.where(has, np.clip(dist / size, 0, 1), 1.0),
-                                 np.where(has, np.cos(bearing), 0.0), np.where(has, np.sin(bearing), 0.0),
-                                 np.where(has, age, 1.0)])
-        to_goal = self.boxes.goal_xy[k] - box_xy
-        direction = np.arctan2(to_goal[:, 1], to_goal[:, 0]) - self.odom[:, 2]
-        goal_f = np.column_stack([np.where(has, np.cos(direction), 0.0), np.where(has, np.sin(direction), 0.0),
-                                  np.where(has, np.clip(np.hypot(*to_goal.T) / size, 0, 1), 1.0)])
-        return box_f, goal_f
-
-    def remember_action(self, actions: np.ndarray) -> None:
-        self.history[:, 1:] = self.history[:, :-1]
-        self.history[:, 0] = actions
-
-    def compose(self, row: int, tick: int, time_s: float, intent: int = -1) -> RobotMessage:
-        """This tick's message from robot row: pose estimate, box beliefs, intent and as much of what it
-        newly learned as the byte budget leaves room for. Ends the tick for this row."""
-        pose = tuple(float(v) for v in self.odom[row])
-        head = RobotMessage(int(self.ids[row]), tick, time_s, pose, boxes=self.boxes.sightings(row, tick),
-                            intent=intent)
-        n_cells = max_cells_within(head, self.cfg.comm.budget_bytes, self.maps.n_cells)
-        cells, values = self.maps.take_delta(row, n_cells)
+    def _compose(self, row: int, intent: int) -> bytes:
+        """Row's message of this tick: pose estimate, box beliefs, intent and as much of what it newly learned
+        as the byte budget leaves room for."""
+        tick = int(self.tick[row])
+        head = robot_message_head(int(self.ids[row]), tick, tick * self.cfg.world.ctrl_dt_s,
+                                  self.odom[row].tolist(), self.boxes.sightings(row, tick), intent, self._width)
+        cells, values = self.maps.take_delta(row, cells_within(len(head), self.cfg.comm.budget_bytes, self._width))
         self.heard_now[row] = 0
-        return RobotMessage(head.sender, tick, time_s, pose, cells, values, head.boxes, intent)
+        return head + robot_message_cells(cells, values, self._width)

@@ -1,32 +1,21 @@
-"""Controllers map a robot's observation (and what its brain holds) to an action, one row per robot.
+"""Controllers map a robot's observation (and what its brain shows them) to a decision, one row per robot.
 
 Every controller sees the same `uniforms` (R, N_UNIFORMS): the robot's own random draws for the tick, taken
 from a per-robot stream, so a robot behaves the same in the twin and in its own process."""
 
 from __future__ import annotations
 
-from typing import Protocol
-
 import numpy as np
 
 from zenfleet.config.schema import Config
 from zenfleet.policy.runtime import NumpyPolicy, sample_actions
 from zenfleet.robot_agent.baseline import BaselineController
-from zenfleet.robot_agent.brain import RobotBrains
+from zenfleet.robot_agent.brain import Controller, Decision, RobotView
 from zenfleet.robot_agent.wanderer import wander_actions
 from zenfleet.robot_io.actions import N_ACTIONS
-from zenfleet.robot_io.frame import SensorFrame
 
 N_UNIFORMS = 4
 CONTROLLER_STREAM = 0xC0
-
-
-class Controller(Protocol):
-    def reset(self) -> None: ...
-
-    def act(self, brains: RobotBrains, frame: SensorFrame, obs: np.ndarray, uniforms: np.ndarray
-            ) -> tuple[np.ndarray, np.ndarray]:
-        """(actions (R,), intents (R,): the box each robot works on, -1 for none)."""
 
 
 def robot_rng(seed: int, robot_id: int) -> np.random.Generator:
@@ -34,20 +23,25 @@ def robot_rng(seed: int, robot_id: int) -> np.random.Generator:
     return np.random.default_rng([seed, robot_id, CONTROLLER_STREAM])
 
 
+def no_intents(n_rows: int) -> np.ndarray:
+    return np.full(n_rows, -1, dtype=np.int64)
+
+
 class WanderController:
     def reset(self) -> None:
         pass
 
-    def act(self, brains, frame, obs, uniforms):
-        return wander_actions(frame.lidar_m, uniforms), np.full(len(obs), -1)
+    def decide(self, view: RobotView, obs: np.ndarray, uniforms: np.ndarray) -> Decision:
+        return Decision(wander_actions(view.lidar_m, uniforms), no_intents(len(obs)))
 
 
 class RandomController:
     def reset(self) -> None:
         pass
 
-    def act(self, brains, frame, obs, uniforms):
-        return np.minimum((uniforms[:, 0] * N_ACTIONS).astype(np.int64), N_ACTIONS - 1), np.full(len(obs), -1)
+    def decide(self, view: RobotView, obs: np.ndarray, uniforms: np.ndarray) -> Decision:
+        return Decision(np.minimum((uniforms[:, 0] * N_ACTIONS).astype(np.int64), N_ACTIONS - 1),
+                        no_intents(len(obs)))
 
 
 class NetworkController:
@@ -61,10 +55,10 @@ class NetworkController:
     def reset(self) -> None:
         pass
 
-    def act(self, brains, frame, obs, uniforms):
+    def decide(self, view: RobotView, obs: np.ndarray, uniforms: np.ndarray) -> Decision:
         logits = np.concatenate([self.policy.logits(obs[r:r + 1]) for r in range(len(obs))])
         actions = logits.argmax(axis=1) if self.greedy else sample_actions(logits, uniforms[:, 0])
-        return actions.astype(np.int64), np.full(len(obs), -1)
+        return Decision(actions.astype(np.int64), no_intents(len(obs)))
 
 
 def load_network(cfg: Config) -> NumpyPolicy:

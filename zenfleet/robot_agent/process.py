@@ -32,7 +32,6 @@ from zenfleet.comm.messages import (
     decode_sensors,
     encode_action,
     encode_report,
-    encode_robot_message,
 )
 from zenfleet.comm.receive import ReceivePath
 from zenfleet.comm.zenoh_session import LINK_RACE_S, Bus, client_config_for
@@ -271,51 +270,56 @@ class RobotProcess:
         if tick > 0 and lockstep:
             self._wait_for_neighbours(tick)
         self.timing["wait_s"] += time.perf_counter() - t0
-        now = tick if lockstep else time.monotonic()
-        heard = lost = 0
-        for key in sorted(k for k, entry in self.buffer.items() if entry[2] <= now and k[0] < tick):
-            payload, msg, _ = self.buffer.pop(key)
-            delivered = self.path.arrive(key[1], self.i, payload, decoded=msg)
-            if delivered is not None:
-                self.brains.hear(0, delivered)
-                heard += 1
-            else:
-                lost += 1
+        inbox, lost = self._due(tick if lockstep else time.monotonic(), tick)
         frame = SensorFrame(tick, bundle.time_s, bundle.lidar_m[None], bundle.odom_pose[None],
                             bundle.odom_delta[None], np.array([bundle.gyro_radps]), bundle.accel_mps2[None],
                             bundle.box_visible[None], bundle.box_range_m[None], bundle.box_bearing_rad[None])
-        self.brains.sense(frame, tick)
         self.last_tick = tick
-        if self.viz is not None:
-            self.viz.received(tick, bundle.time_s, heard, lost)
-            if tick % self.cfg.viz.map_every_ticks == 0 or bundle.final or not self.viz_logged:
-                # the first tick too, and flushed: a robot killed early still leaves its part of the recording
-                self.viz_logged = True
-                self.viz.at(tick, bundle.time_s)
-                self.viz.map(self.brains.maps.classes(0), self.brains.grid.shape)
-                self.viz.flush()
-        if bundle.final:
+        if bundle.final:  # the run is over: merge, sense and report; no action
+            self.brains.perceive([inbox], frame)
+            self._log_viz(tick, bundle.time_s, len(inbox), lost, final=True)
             self._report(tick, final=True)
             return
+        decision, payloads = self.brains.step([inbox], frame, self.rng.random(N_UNIFORMS)[None], self.controller)
+        self._log_viz(tick, bundle.time_s, len(inbox), lost)
         if tick % self.cfg.fleet.report_every_ticks == 0:  # before this tick's action: the world has it in time
             self._report(tick)
-        obs = self.brains.observation()
-        uniforms = self.rng.random(N_UNIFORMS)[None]
-        actions, intents = self.controller.act(self.brains, frame, obs, uniforms)
-        self.brains.remember_action(actions)
-        msg = self.brains.compose(0, tick, tick * self.cfg.world.ctrl_dt_s, int(intents[0]))
         if not self.faults.silenced(self.i, tick):
-            payload = encode_robot_message(msg)
-            self.bus.put(keys.comm(self.run_id, self.i), payload)
+            self.bus.put(keys.comm(self.run_id, self.i), payloads[0])
             for j in self.receivers:
                 if self.neighbour_alive.get(j):
                     self.ledger.sent[self.i, j] += 1
-                    self.ledger.bytes_sent[self.i, j] += len(payload)
-        self.last_action = encode_action(ActionCommand(self.i, tick, int(actions[0])))
+                    self.ledger.bytes_sent[self.i, j] += len(payloads[0])
+        self.last_action = encode_action(ActionCommand(self.i, tick, int(decision.actions[0])))
         self.bus.put(keys.action(self.run_id, self.i), self.last_action)
         self.timing["ticks"] += 1
         self.timing["work_s"] += time.perf_counter() - t0
         self.timing["cpu_s"] += time.process_time() - c0
+
+    def _due(self, now: float, tick: int) -> tuple[list[RobotMessage], int]:
+        """The buffered messages due by `now` (a tick in lockstep, a wall time in real time) through the receive
+        path, in (tick, sender) order: those delivered, and how many the link faults dropped."""
+        inbox: list[RobotMessage] = []
+        lost = 0
+        for key in sorted(k for k, entry in self.buffer.items() if entry[2] <= now and k[0] < tick):
+            payload, msg, _ = self.buffer.pop(key)
+            delivered = self.path.arrive(key[1], self.i, payload, decoded=msg)
+            if delivered is not None:
+                inbox.append(delivered)
+            else:
+                lost += 1
+        return inbox, lost
+
+    def _log_viz(self, tick: int, time_s: float, heard: int, lost: int, final: bool = False) -> None:
+        if self.viz is None:
+            return
+        self.viz.received(tick, time_s, heard, lost)
+        if tick % self.cfg.viz.map_every_ticks == 0 or final or not self.viz_logged:
+            # the first tick too, and flushed: a robot killed early still leaves its part of the recording
+            self.viz_logged = True
+            self.viz.at(tick, time_s)
+            self.viz.map(self.brains.maps.classes(0), self.brains.grid.shape)
+            self.viz.flush()
 
     def _expected(self, tick: int) -> list[tuple[int, int]]:
         """(message tick, sender) due at `tick`: from in-neighbours the world heard from at that message tick

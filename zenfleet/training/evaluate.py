@@ -29,8 +29,8 @@ def evaluate(cfg: Config, policy: NumpyPolicy, seeds, steps: int | None = None, 
     results: list[dict | None] = [None] * len(seeds)
     while any(r is None for r in results):
         uniforms = np.stack([r.random(N_UNIFORMS) for r in rngs])
-        actions, intents = controller.act(env.brains, env.frame, env.obs.reshape(len(seeds) * n, -1), uniforms)
-        out = env.step(actions.reshape(len(seeds), n), intents.reshape(len(seeds), n))
+        decision = controller.decide(env.brains.view(), env.obs.reshape(len(seeds) * n, -1), uniforms)
+        out = env.step(decision.actions.reshape(len(seeds), n), decision.intents.reshape(len(seeds), n))
         ended = [int(b) for b in np.flatnonzero(out.terminated | out.truncated)]
         for b in ended:
             if results[b] is None:

@@ -7,6 +7,7 @@ automatically: the caller resets them (`reset(seeds, ids=...)`), as CleanRL-styl
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -14,15 +15,16 @@ import numpy as np
 
 from zenfleet.comm.ledger import MessageLedger
 from zenfleet.comm.local import LocalTransport
-from zenfleet.comm.messages import MessageLimits, encode_robot_message
+from zenfleet.comm.messages import MessageLimits
 from zenfleet.comm.receive import LinkFilter, ReceivePath
 from zenfleet.config.schema import Config
 from zenfleet.fault_injection.coordinator import scheduled_link_changes
 from zenfleet.fault_injection.links import LinkFaults
+from zenfleet.fault_injection.outages import RobotChange, RobotConditions, RobotFaultExecutor
 from zenfleet.fault_injection.plan import build_timeline, dropped_robots, robot_faults
 from zenfleet.grid import arena_grid
 from zenfleet.metrics import composite_score, fleet_metrics, map_accuracy
-from zenfleet.robot_agent.brain import RobotBrains
+from zenfleet.robot_agent.brain import Decision, RobotBrains
 from zenfleet.robot_io.frame import SensorFrame
 from zenfleet.robot_io.observation_spec import OBS_DIM
 from zenfleet.topologies import build_topology, without_inactive
@@ -73,6 +75,7 @@ class FleetBatch:
         for b in range(n_envs):
             self._new_comm(b)
         self._terms = np.zeros((n_envs, 3))  # transport, map accuracy %, energy J: the score's terms now
+        self.profile = {"robot_core_s": 0.0, "ticks": 0}  # the robots' steps, transport included
 
     def _new_comm(self, b: int) -> None:
         self.ledgers[b] = MessageLedger(self.n)
@@ -112,35 +115,40 @@ class FleetBatch:
             if len(gone):
                 self.drop(b, gone)
             self.base_adjacency[b] = self.adjacency[b]
-        self._sense(frame)
+        self._perceive([[] for _ in range(len(ids) * self.n)], frame, ids)  # the other fleets go on as they were
         for b in ids:
             self._terms[b] = self._current_terms(b)
         return self.obs
 
-    def step(self, actions: np.ndarray, intents: np.ndarray | None = None) -> FleetStep:
-        """One control step of every fleet: (B, N) actions (dropped robots' entries ignored), optional intents."""
+    def step(self, actions: np.ndarray, intents: np.ndarray | None = None,
+             forget: np.ndarray | None = None) -> FleetStep:
+        """One control step of every fleet: (B, N) actions (dropped robots' entries ignored), optional intents
+        and box beliefs to drop (a controller's Decision)."""
         ticks = self.world.tick.copy()
         for b in range(self.n_envs):
             self._robot_faults_at(b, int(ticks[b]))
         acts = np.where(self.alive, np.asarray(actions, dtype=np.int64).reshape(self.n_envs, self.n), STOP)
         intents = np.full((self.n_envs, self.n), -1) if intents is None else np.asarray(intents).reshape(acts.shape)
-        dt = self.cfg.world.ctrl_dt_s
-        self.brains.remember_action(acts.reshape(-1))
-        for b in range(self.n_envs):
-            base = b * self.n
-            for i in np.flatnonzero(self.alive[b]):
-                msg = self.brains.compose(base + int(i), int(ticks[b]), float(ticks[b]) * dt, int(intents[b, i]))
-                if not self.faults[b].silenced(int(i), int(ticks[b])):
-                    self.transports[b].publish(int(i), encode_robot_message(msg), self.alive[b])
+        t0 = time.perf_counter()
+        # the second half of every robot's step: remember the action, send this tick's message
+        senders = np.flatnonzero(self.alive.reshape(-1))
+        decision = Decision(acts.reshape(-1), intents.reshape(-1),
+                            None if forget is None else np.asarray(forget, dtype=bool).reshape(self.n_envs * self.n,
+                                                                                              -1))
+        for row, payload in zip(senders, self.brains.respond(decision, senders), strict=True):
+            b, i = divmod(int(row), self.n)
+            if not self.faults[b].silenced(i, int(ticks[b])):
+                self.transports[b].publish(i, payload, self.alive[b])
+        self.profile["robot_core_s"] += time.perf_counter() - t0
         result = self.world.step(acts)
+        t0 = time.perf_counter()
+        inbox: list[list] = []
         for b in range(self.n_envs):
             self.events[b].extend(result.events[b])
-            inbox = self.transports[b].deliver(int(self.world.tick[b]), self.alive[b])
-            base = b * self.n
-            for i in np.flatnonzero(self.alive[b]):
-                for msg in inbox[i]:
-                    self.brains.hear(base + int(i), msg)
-        self._sense(result.sensors)
+            inbox.extend(self.transports[b].deliver(int(self.world.tick[b]), self.alive[b]))
+        self._perceive(inbox, result.sensors)  # the first half of the next step
+        self.profile["robot_core_s"] += time.perf_counter() - t0
+        self.profile["ticks"] += 1
         terms = np.stack([self._current_terms(b) for b in range(self.n_envs)])
         w = self.cfg.score
         parts = (terms - self._terms) * np.array([w.w_trans, w.w_map, -w.w_energy])
@@ -148,46 +156,43 @@ class FleetBatch:
         return FleetStep(self.obs, parts.sum(axis=1), parts, result.terminated.copy(), result.truncated.copy(),
                          result.events)
 
-    def _sense(self, frame: SensorFrame) -> None:
-        flat = SensorFrame(np.repeat(frame.tick, self.n), np.repeat(frame.time_s, self.n),
-                           *(getattr(frame, k).reshape(self.n_envs * self.n, *getattr(frame, k).shape[2:])
+    def _perceive(self, inbox: list[list], frame: SensorFrame, fleets: Sequence[int] | None = None) -> None:
+        """Every robot (of `fleets` only, when given) hears what is due, senses its row of the (B, N, ...) frame
+        and observes."""
+        fleets = range(self.n_envs) if fleets is None else fleets
+        idx = np.asarray(fleets, dtype=np.int64)
+        rows = (idx[:, None] * self.n + np.arange(self.n)).reshape(-1)
+        flat = SensorFrame(np.repeat(np.asarray(frame.tick)[idx], self.n), 0.0,
+                           *(getattr(frame, k)[idx].reshape(len(rows), *getattr(frame, k).shape[2:])
                              for k in SensorFrame.ARRAYS))
-        self.frame = flat
-        self.brains.sense(flat, flat.tick)
-        self.obs = self.brains.observation().reshape(self.n_envs, self.n, OBS_DIM)
+        self.obs = self.brains.perceive(inbox, flat, rows).reshape(self.n_envs, self.n, OBS_DIM)
+        self.frame = self.brains.frame
 
     def _robot_faults_at(self, b: int, tick: int) -> None:
-        """Scheduled kills, hangs and revives of fleet b at this tick boundary; hangs that end now."""
-        for i in np.flatnonzero((self.hung_until[b] >= 0) & (self.hung_until[b] <= tick)):
-            self._set_active(b, int(i), True, "robot_resumed", tick)
-            self.hung_until[b, i] = -1
+        """Fleet b's tick boundary: scheduled link changes recorded as they take effect, then the robot faults
+        the executor decides (killed, hung_until and alive hold its conditions between boundaries)."""
         for change in self.link_changes:  # already in the fault timeline: recorded here as they take effect
             if change["tick"] == tick:
                 self.events[b].append({"kind": "fault", **change})
-        for fault in self.robot_faults:
-            if fault.tick != tick:
-                continue
-            i = fault.robot
-            if fault.action == "kill" and self.alive[b, i]:
-                self.killed[b, i] = True
-                self._set_active(b, i, False, "robot_killed", tick)
-            elif fault.action == "hang" and self.alive[b, i]:
-                ticks = round(fault.args[0] / self.cfg.world.ctrl_dt_s) if fault.args else 2**40
-                self.hung_until[b, i] = tick + max(1, ticks)
-                self._set_active(b, i, False, "robot_hung", tick)
-            elif fault.action == "revive" and not self.alive[b, i]:
-                if self.killed[b, i]:  # a respawned process: it remembers nothing
-                    self.brains.reset(slice(b * self.n + i, b * self.n + i + 1))
-                    self.killed[b, i] = False
-                self.hung_until[b, i] = -1
-                self._set_active(b, i, True, "robot_revived", tick)
+        if not self.robot_faults:  # the twin takes no live commands: without a schedule nothing changes
+            return
+        before = RobotConditions.from_flags(self.alive[b], self.killed[b], self.hung_until[b])
+        after, changes = RobotFaultExecutor(tuple(self.robot_faults), self.cfg.world.ctrl_dt_s).boundary(tick, before)
+        self.killed[b], self.hung_until[b] = after.flags(self.n)
+        for change in changes:
+            self._set_active(b, change)
 
-    def _set_active(self, b: int, i: int, active: bool, kind: str, tick: int) -> None:
-        """Live robot faults remove or restore a robot without rewiring (the router's ACL is static)."""
-        self.alive[b, i] = active
-        self.adjacency[b] = without_inactive(self.base_adjacency[b], self.alive[b])
-        self.transports[b].set_adjacency(self.adjacency[b])
-        self.events[b].append({"kind": kind, "tick": tick, "robot": i})
+    def _set_active(self, b: int, change: RobotChange) -> None:
+        """Carry out one robot change of fleet b and record it: live robot faults remove or restore a robot
+        without rewiring (the router's ACL is static); a robot revived from a kill remembers nothing."""
+        if change.active is not None:
+            i = change.robot
+            if change.fresh:
+                self.brains.reset(slice(b * self.n + i, b * self.n + i + 1))
+            self.alive[b, i] = change.active
+            self.adjacency[b] = without_inactive(self.base_adjacency[b], self.alive[b])
+            self.transports[b].set_adjacency(self.adjacency[b])
+        self.events[b].append(change.event())
 
     def finish(self, b: int) -> None:
         """The episode of fleet b is over: messages still delayed are lost in flight (the ledger balances)."""

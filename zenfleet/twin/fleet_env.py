@@ -100,9 +100,11 @@ class FleetEnv:
                 intent[i] = int(intents[name])
         return self.step_arrays(acts, intent)
 
-    def step_arrays(self, acts: np.ndarray, intent: np.ndarray | None = None):
-        """step() with actions as an (N,) array indexed by robot id (dropped robots' entries are ignored)."""
-        out = self.core.step(np.asarray(acts)[None], None if intent is None else np.asarray(intent)[None])
+    def step_arrays(self, acts: np.ndarray, intent: np.ndarray | None = None, forget: np.ndarray | None = None):
+        """step() with actions as an (N,) array indexed by robot id (dropped robots' entries are ignored), and
+        optionally a controller's intents and stale box beliefs (its Decision)."""
+        out = self.core.step(np.asarray(acts)[None], None if intent is None else np.asarray(intent)[None],
+                             None if forget is None else np.asarray(forget)[None])
         agents = self.agents
         reward, term, trunc = float(out.reward[0]), bool(out.terminated[0]), bool(out.truncated[0])
         observations = self._per_agent(self.obs)

@@ -1,0 +1,172 @@
+"""Compiled (numba) kernels of the robot core's hot loops: scan insertion, gossip merge and delta, map sampling.
+
+Each works on one robot's rows of plain arrays and changes them in place, so a robot process (one row) and the
+twin (B x N rows) run the same machine code. Compiled once into numba's cache (`cache=True`, next to this file
+or in the user's cache folder): `warm()` compiles what is missing, and later processes only load it. The plain
+numpy versions they replaced live on in tests/robot_agent/test_kernels.py as the reference."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+Q_MAX = 127  # quantised log-odds on the wire: int8 in [-127, 127] for [-l_max, l_max]
+
+
+@njit(cache=True, nogil=True)
+def integrate_scans(logodds, rows, poses, ranges_m, max_range_m, pat_x, pat_y, pat_start, pat_prefix, cell_m, x0_m,
+                    y0_m, nx, ny, l_free, l_occ, l_max, delta, cells):
+    """Add one scan to each map row rows[i] (logodds (R, cells) float32) from poses[i] (x, y, yaw) and ranges_m[i].
+
+    Free space from a fixed ray pattern (cell units, robot frame: beam b's samples pat_x/y[pat_start[b]:...] by
+    ring; pat_prefix[b, c] of them lie on rings < c) out to half a cell short of each return; the cell a quarter
+    cell beyond each return is occupied instead. Each cell changes at most once per scan (occupied wins).
+    `delta` (cells + 1,) float32 zeros and `cells` (samples per beam,) int64 are scratch space."""
+    n_scans, n_beams = ranges_m.shape
+    n_cells = logodds.shape[1]
+    n_rings = pat_prefix.shape[1] - 1
+    inv = 1.0 / cell_m
+    dtheta = 2 * np.pi / n_beams
+    f_free, f_occ, f_max = np.float32(l_free), np.float32(l_occ), np.float32(l_max)
+    for i in range(n_scans):
+        x, y, yaw = poses[i, 0], poses[i, 1], poses[i, 2]
+        r = rows[i]
+        c = np.float32(math.cos(yaw))
+        s = np.float32(math.sin(yaw))
+        ox = np.float32((x - x0_m) * inv)
+        oy = np.float32((y - y0_m) * inv)
+        for b in range(n_beams):
+            count = int(min(max(math.floor(ranges_m[i, b] * inv - 0.5), 0.0), float(n_rings)))
+            first = pat_start[b]
+            n = pat_prefix[b, count]
+            # Two loops: cell indices computed branch-free (vectorised; off the map -> the spare slot at
+            # delta[n_cells]), then written. Truncation is floor for the non-negative; negatives are off the map.
+            for k in range(n):
+                px, py = pat_x[first + k], pat_y[first + k]
+                u = ox + c * px - s * py
+                v = oy + s * px + c * py
+                inside = (u >= 0) & (v >= 0) & (u < nx) & (v < ny)
+                cells[k] = np.int64(v) * nx + np.int64(u) if inside else n_cells
+            for k in range(n):
+                delta[cells[k]] = f_free
+        reach_extra = cell_m / 4
+        for b in range(n_beams):
+            rng = ranges_m[i, b]
+            if not rng < max_range_m:
+                continue
+            angle = yaw + b * dtheta
+            reach = rng + reach_extra
+            col = math.floor((x + reach * math.cos(angle) - x0_m) / cell_m)
+            row = math.floor((y + reach * math.sin(angle) - y0_m) / cell_m)
+            if 0 <= col < nx and 0 <= row < ny:
+                delta[row * nx + col] = f_occ
+        row_map = logodds[r]
+        for cell in range(n_cells):  # branch-free (vectorised): a cell without news adds zero, and stays in range
+            row_map[cell] = min(max(row_map[cell] + delta[cell], -f_max), f_max)
+            delta[cell] = 0
+        delta[n_cells] = 0
+
+
+@njit(cache=True, nogil=True)
+def merge_cells(logodds_row, cells, values_q, l_max):
+    """Adopt a neighbour's quantised values wherever they are more confident (|q| larger) than this robot's own
+    value, quantised the same way (so an echo never inflates it). cells strictly increasing. Returns how many
+    cells were adopted."""
+    to_q = np.float32(Q_MAX / l_max)
+    from_q = np.float32(l_max / Q_MAX)
+    adopted = 0
+    for k in range(len(cells)):
+        cell = cells[k]
+        own = abs(int(np.rint(logodds_row[cell] * to_q)))
+        v = int(values_q[k])
+        if abs(v) > own:
+            logodds_row[cell] = np.float32(v) * from_q
+            adopted += 1
+    return adopted
+
+
+@njit(cache=True, nogil=True)
+def take_delta(logodds_row, sent_q_row, threshold, max_cells, l_max, q, change, cells_out, values_out):
+    """Cells whose quantised value moved by at least `threshold` since last sent, the largest changes first (ties:
+    lower index) and at most `max_cells`, written in index order into cells_out / values_out and marked sent.
+    Returns how many. q (cells,) int16 and change (cells,) int16 are scratch space."""
+    to_q = np.float32(Q_MAX / l_max)
+    n_cells = len(logodds_row)
+    n_candidates = 0
+    for cell in range(n_cells):  # branch-free: vectorised
+        q[cell] = np.int16(np.rint(logodds_row[cell] * to_q))
+        change[cell] = abs(q[cell] - np.int16(sent_q_row[cell]))
+        n_candidates += change[cell] >= threshold
+    # The cut: every change above `cut` goes, and the first `at_cut` (by index) of those equal to it.
+    cut, at_cut = threshold, n_candidates
+    if n_candidates > max_cells:
+        # Every cell counted, below the threshold too (no branch), into four histograms by cell index: most
+        # cells share one bin (no change), and one counter would make each add wait for the one before.
+        hist4 = np.zeros((4, 256), dtype=np.int64)
+        for cell in range(n_cells):
+            hist4[cell & 3, change[cell]] += 1
+        hist = hist4.sum(axis=0)
+        above = 0
+        cut = 255
+        while above + hist[cut] < max_cells:
+            above += hist[cut]
+            cut -= 1
+        at_cut = max_cells - above
+    n = 0
+    for cell in range(n_cells):
+        d = change[cell]
+        if d < cut:
+            continue
+        if d == cut:
+            if at_cut == 0:
+                continue
+            at_cut -= 1
+        cells_out[n] = cell
+        values_out[n] = q[cell]
+        sent_q_row[cell] = q[cell]
+        n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def sample_map(logodds, rows, xs, ys, x0_m, y0_m, cell_m, nx, ny, out):
+    """out[r, p] = tanh(L / 2) of row rows[r]'s map at point (xs[r, p], ys[r, p]); +1 off the map (walls)."""
+    for r in range(xs.shape[0]):
+        row_map = logodds[rows[r]]
+        for p in range(xs.shape[1]):
+            col = int(math.floor((xs[r, p] - x0_m) / cell_m))
+            row = int(math.floor((ys[r, p] - y0_m) / cell_m))
+            if 0 <= col < nx and 0 <= row < ny:
+                out[r, p] = math.tanh(row_map[row * nx + col] / np.float32(2.0))
+            else:
+                out[r, p] = 1.0
+
+
+@njit(cache=True, nogil=True)
+def classify(logodds, threshold, out):
+    """out (R, cells) int8: +1 occupied (L > threshold), -1 free (L < -threshold), 0 unknown."""
+    th = np.float32(threshold)
+    for r in range(logodds.shape[0]):
+        for c in range(logodds.shape[1]):
+            v = logodds[r, c]
+            out[r, c] = 1 if v > th else (-1 if v < -th else 0)
+
+
+def warm() -> None:
+    """Compile (or load from the cache) every kernel for the argument types the robot core passes."""
+    lo = np.zeros((1, 4), np.float32)
+    integrate_scans(lo, np.zeros(1, np.int64), np.zeros((1, 3)), np.ones((1, 2)), 1.0, np.zeros(1, np.float32),
+                    np.zeros(1, np.float32), np.zeros(2, np.int64), np.zeros((2, 2), np.int64), 0.5, -1.0, -1.0, 2, 2,
+                    -0.4, 0.85, 5.0, np.zeros(5, np.float32), np.zeros(2, np.int64))
+    merge_cells(lo[0], np.zeros(1, np.uint32), np.ones(1, np.int8), 5.0)
+    take_delta(lo[0], np.zeros(4, np.int8), 1, 2, 5.0, np.zeros(4, np.int16), np.zeros(4, np.int16),
+               np.zeros(4, np.uint32), np.zeros(4, np.int8))
+    sample_map(lo, np.zeros(1, np.int64), np.zeros((1, 1)), np.zeros((1, 1)), -1.0, -1.0, 0.5, 2, 2,
+               np.zeros((1, 1)))
+    classify(lo, 0.5, np.zeros((1, 4), np.int8))
+
+
+if __name__ == "__main__":
+    warm()
