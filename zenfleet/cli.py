@@ -24,6 +24,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+# Modules a command's process never uses but a dependency would load anyway: numba imports scipy only to check
+# its version, and in a robot process (one per robot) that is ~12 MB of resident memory each for nothing.
+NOT_LOADED: dict[str, tuple[str, ...]] = {"robot": ("scipy",)}
+
+
 def usage() -> str:
     lines = ["usage: zenfleet <command> [options]", "", "commands:"]
     lines += [f"  {name:<10} {desc}" for name, (_, desc) in COMMANDS.items()]
@@ -47,6 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"zenfleet: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
         return 2
+    for blocked in NOT_LOADED.get(name, ()):
+        sys.modules.setdefault(blocked, None)  # `import scipy` raises ImportError here: numba then skips it
     module = importlib.import_module(COMMANDS[name][0])
     profile_dir = os.environ.get("ZENFLEET_PROFILE")
     if profile_dir:  # developer aid: every process of a run leaves a cProfile dump

@@ -33,14 +33,20 @@ def free_port(host: str = "127.0.0.1") -> int:
 
 
 def memory_mb() -> dict[str, float]:
-    """Current and peak resident memory of this process (VmRSS, VmHWM). Not getrusage's ru_maxrss: after
-    exec that can still hold the parent's peak."""
+    """Current and peak resident memory of this process (VmRSS, VmHWM) and its proportional set size (PSS),
+    where the kernel reports it. Not getrusage's ru_maxrss: after exec that can still hold the parent's peak."""
     out = {}
     try:
         for line in open("/proc/self/status"):
             if line.startswith(("VmRSS:", "VmHWM:")):
                 key, value = line.split(":")
                 out[{"VmRSS": "rss_mb", "VmHWM": "peak_rss_mb"}[key]] = round(int(value.split()[0]) / 1024, 1)
+    except OSError:
+        pass
+    try:  # proportional share: pages shared with other processes (numba's, numpy's libraries) count in part
+        for line in open("/proc/self/smaps_rollup"):
+            if line.startswith("Pss:"):
+                out["pss_mb"] = round(int(line.split()[1]) / 1024, 1)
     except OSError:
         pass
     return out

@@ -131,18 +131,12 @@ def test_take_delta_matches_the_numpy_reference_with_ties_at_the_cut(maps_pair):
         assert len(cells) == min(max_cells, len(cells)) and cells.dtype == np.uint32
 
 
-def test_sample_and_classes_match_numpy(maps_pair):
+def test_classes_match_numpy(maps_pair):
     fast, _, cfg = maps_pair
     rng = np.random.default_rng(6)
     fast.logodds[:] = rng.uniform(-cfg.mapping.l_max, cfg.mapping.l_max, fast.logodds.shape).astype(np.float32)
-    xy = rng.uniform(-6.5, 6.5, (6, 16, 2))  # some points off the map
-    rows = np.arange(6)
-    r, c = fast.grid.cell_of(xy)
-    ok = fast.grid.contains(r, c)
-    ref = np.where(ok, np.tanh(fast.logodds[rows[:, None], np.where(ok, r * fast.grid.nx + c, 0)] / 2), 1.0)
-    assert np.allclose(fast.sample(rows, xy), ref, atol=1e-6, rtol=0)
-    assert (~ok).any() and (fast.sample(rows, xy)[~ok] == 1.0).all()
+    fast.logodds[0, :3] = [cfg.mapping.class_threshold, -cfg.mapping.class_threshold, 0.0]  # the edges: unknown
     th = cfg.mapping.class_threshold
     L = fast.logodds
     assert (fast.classes() == (L > th).astype(np.int8) - (L < -th).astype(np.int8)).all()
-    assert (fast.classes(2) == fast.classes()[2]).all()
+    assert (fast.classes(0)[:3] == 0).all() and (fast.classes(2) == fast.classes()[2]).all()

@@ -17,7 +17,15 @@ from typing import Protocol
 
 import numpy as np
 
-from zenfleet.comm.messages import RobotMessage, cell_width, cells_within, robot_message_cells, robot_message_head
+from zenfleet.comm.messages import (
+    MessageLimits,
+    RobotMessage,
+    cell_width,
+    cells_within,
+    decode_robot_message,
+    robot_message_cells,
+    robot_message_head,
+)
 from zenfleet.config.schema import Config
 from zenfleet.grid import GridSpec, arena_grid
 from zenfleet.robot_agent import observation as ob
@@ -185,3 +193,17 @@ class RobotBrains:
         cells, values = self.maps.take_delta(row, cells_within(len(head), self.cfg.comm.budget_bytes, self._width))
         self.heard_now[row] = 0
         return head + robot_message_cells(cells, values, self._width)
+
+
+def warm(cfg: Config) -> None:
+    """Load (or, the first time, compile into numba's cache) every kernel of a robot's step, as a robot process
+    calls them: one throwaway step before the first real one, so no tick waits on the compiler."""
+    brains = RobotBrains(cfg, [0])
+    w = cfg.world
+    k = len(w.goal_zones)
+    frame = SensorFrame(0, 0.0, np.full((1, w.lidar.n_beams), w.lidar.max_range_m / 2), np.zeros((1, 3)),
+                        np.zeros((1, 2)), np.zeros(1), np.zeros((1, 2)), np.ones((1, k), dtype=bool), np.ones((1, k)),
+                        np.zeros((1, k)))
+    brains.perceive([[]], frame)
+    payload = brains.respond(Decision(np.array([0]), np.array([-1])))[0]
+    brains.perceive([[decode_robot_message(payload, 0, MessageLimits.of_run(cfg))]], frame)

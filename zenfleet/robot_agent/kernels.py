@@ -1,9 +1,10 @@
-"""Compiled (numba) kernels of the robot core's hot loops: scan insertion, gossip merge and delta, map sampling.
+"""Compiled (numba) kernels of the robot core's hot loops: scan insertion, gossip merge and delta, classes.
 
-Each works on one robot's rows of plain arrays and changes them in place, so a robot process (one row) and the
-twin (B x N rows) run the same machine code. Compiled once into numba's cache (`cache=True`, next to this file
-or in the user's cache folder): `warm()` compiles what is missing, and later processes only load it. The plain
-numpy versions they replaced live on in tests/robot_agent/test_kernels.py as the reference."""
+Each works on robot rows of plain arrays and changes them in place, so a robot process (one row) and the twin
+(B x N rows) run the same machine code. Compiled once into numba's cache (`cache=True`: next to this file, or
+in the user's cache folder where that is not writable); `zenfleet.robot_agent.brain.warm` compiles what is
+missing and later processes only load it. The plain numpy versions they replaced live on in
+tests/robot_agent/test_kernels.py as the reference."""
 
 from __future__ import annotations
 
@@ -131,20 +132,6 @@ def take_delta(logodds_row, sent_q_row, threshold, max_cells, l_max, q, change, 
 
 
 @njit(cache=True, nogil=True)
-def sample_map(logodds, rows, xs, ys, x0_m, y0_m, cell_m, nx, ny, out):
-    """out[r, p] = tanh(L / 2) of row rows[r]'s map at point (xs[r, p], ys[r, p]); +1 off the map (walls)."""
-    for r in range(xs.shape[0]):
-        row_map = logodds[rows[r]]
-        for p in range(xs.shape[1]):
-            col = int(math.floor((xs[r, p] - x0_m) / cell_m))
-            row = int(math.floor((ys[r, p] - y0_m) / cell_m))
-            if 0 <= col < nx and 0 <= row < ny:
-                out[r, p] = math.tanh(row_map[row * nx + col] / np.float32(2.0))
-            else:
-                out[r, p] = 1.0
-
-
-@njit(cache=True, nogil=True)
 def classify(logodds, threshold, out):
     """out (R, cells) int8: +1 occupied (L > threshold), -1 free (L < -threshold), 0 unknown."""
     th = np.float32(threshold)
@@ -152,21 +139,3 @@ def classify(logodds, threshold, out):
         for c in range(logodds.shape[1]):
             v = logodds[r, c]
             out[r, c] = 1 if v > th else (-1 if v < -th else 0)
-
-
-def warm() -> None:
-    """Compile (or load from the cache) every kernel for the argument types the robot core passes."""
-    lo = np.zeros((1, 4), np.float32)
-    integrate_scans(lo, np.zeros(1, np.int64), np.zeros((1, 3)), np.ones((1, 2)), 1.0, np.zeros(1, np.float32),
-                    np.zeros(1, np.float32), np.zeros(2, np.int64), np.zeros((2, 2), np.int64), 0.5, -1.0, -1.0, 2, 2,
-                    -0.4, 0.85, 5.0, np.zeros(5, np.float32), np.zeros(2, np.int64))
-    merge_cells(lo[0], np.zeros(1, np.uint32), np.ones(1, np.int8), 5.0)
-    take_delta(lo[0], np.zeros(4, np.int8), 1, 2, 5.0, np.zeros(4, np.int16), np.zeros(4, np.int16),
-               np.zeros(4, np.uint32), np.zeros(4, np.int8))
-    sample_map(lo, np.zeros(1, np.int64), np.zeros((1, 1)), np.zeros((1, 1)), -1.0, -1.0, 0.5, 2, 2,
-               np.zeros((1, 1)))
-    classify(lo, 0.5, np.zeros((1, 4), np.int8))
-
-
-if __name__ == "__main__":
-    warm()

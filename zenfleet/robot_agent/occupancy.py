@@ -75,15 +75,6 @@ class OccupancyMaps:
         kernels.classify(L, self.cfg.class_threshold, out)
         return out[0] if one else out
 
-    def sample(self, rows: np.ndarray, xy: np.ndarray) -> np.ndarray:
-        """tanh(L / 2) in (-1, 1) at points xy (R, P, 2) for robot rows (R,): -1 free, 0 unknown, +1 occupied.
-        Points off the map read +1 (walls are there)."""
-        g = self.grid
-        out = np.empty(xy.shape[:2])
-        kernels.sample_map(self.logodds, np.asarray(rows, dtype=np.int64), np.ascontiguousarray(xy[..., 0]),
-                           np.ascontiguousarray(xy[..., 1]), g.x0_m, g.y0_m, g.cell_m, g.nx, g.ny, out)
-        return out
-
     def quantized(self, row: int) -> np.ndarray:
         return np.rint(self.logodds[row] * (Q_MAX / self.cfg.l_max)).astype(np.int8)
 

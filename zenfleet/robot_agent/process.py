@@ -40,7 +40,7 @@ from zenfleet.fault_injection.links import LinkFaults
 from zenfleet.fault_injection.plan import build_timeline, dropped_robots
 from zenfleet.fault_injection.state import FaultTimeline
 from zenfleet.proc import Stop, StopSignals, die_with_supervisor, name_process, report_resources
-from zenfleet.robot_agent.brain import RobotBrains
+from zenfleet.robot_agent.brain import RobotBrains, warm
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
 from zenfleet.robot_io.frame import SensorFrame
 from zenfleet.topologies import build_topology
@@ -404,6 +404,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError) as exc:
         print(f"zenfleet robot: {exc}", file=sys.stderr)
         return 2
+    warm(cfg)  # before connecting: the first tick must not wait on loading (or compiling) the kernels
 
     stops = StopSignals([signal.SIGTERM, signal.SIGINT])
     try:
