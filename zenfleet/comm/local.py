@@ -41,9 +41,9 @@ class LocalTransport:
             return
         decoded = decode_robot_message(payload, sender, self.path.limits)
         tick = decoded.tick if isinstance(decoded, RobotMessage) else -1
-        for receiver in np.flatnonzero(self.adjacency[:, sender] & alive):
-            receiver = int(receiver)
-            self.path.sent(sender, receiver, len(payload))
+        receivers = np.flatnonzero(self.adjacency[:, sender] & alive)
+        self.path.sent(sender, receivers, len(payload))
+        for receiver in receivers.tolist():
             due = self.due(sender, receiver, tick) if tick >= 0 else 0
             self._pending.append((due, tick, sender, receiver, payload, decoded))
 

@@ -33,9 +33,10 @@ class ReceivePath:
         self.link_filter = link_filter
         self.rejected: list[Counter] = [Counter() for _ in range(ledger.n)]
 
-    def sent(self, sender: int, receiver: int, n_bytes: int) -> None:
-        self.ledger.sent[sender, receiver] += 1
-        self.ledger.bytes_sent[sender, receiver] += n_bytes
+    def sent(self, sender: int, receivers, n_bytes: int) -> None:
+        """One message of n_bytes from `sender` to each of `receivers` (one id or an array of distinct ids)."""
+        self.ledger.sent[sender, receivers] += 1
+        self.ledger.bytes_sent[sender, receivers] += n_bytes
 
     def arrive(self, sender: int, receiver: int, payload: bytes,
                decoded: RobotMessage | Rejected | None = None) -> RobotMessage | None:

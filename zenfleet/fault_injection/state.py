@@ -169,6 +169,8 @@ class FaultTimeline:
     states: list[FaultState] = field(default_factory=lambda: [FaultState()])
 
     def state_at(self, tick: int) -> FaultState:
+        if len(self.ticks) == 1:  # no scheduled change: asked for every message, so worth the shortcut
+            return self.states[0]
         return self.states[max(0, bisect.bisect_right(self.ticks, tick) - 1)]
 
     def change(self, tick: int, state: FaultState) -> None:
