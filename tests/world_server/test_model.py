@@ -46,3 +46,17 @@ def test_turtlebot_sized_robots():
     assert g.size[0] == pytest.approx(0.105) and 2 * g.size[1] == pytest.approx(0.192)
     assert m.body("robot_3").mass[0] == pytest.approx(1.0)
     assert m.geom("box_blue").size == pytest.approx([0.15, 0.15, 0.15])
+
+
+def test_robots_touch_through_a_sphere_of_the_chassis_radius_the_chassis_is_sensed():
+    """The contact proxy: a sphere of the chassis radius at mid-height, reaching neither above the box nor the
+    walls (so in the plane its contacts are the chassis's); the cylinder keeps the mass and is what rays hit."""
+    cfg = make_config().world
+    m = World(cfg).model
+    chassis, sphere = m.geom("robot_3_chassis"), m.geom("robot_3_contact")
+    assert chassis.contype == 0 and chassis.conaffinity == 0 and sphere.contype != 0
+    assert sphere.type == mujoco.mjtGeom.mjGEOM_SPHERE and sphere.size[0] == pytest.approx(chassis.size[0])
+    assert (sphere.pos == chassis.pos).all()
+    centre_z = m.body("robot_3").pos[2]
+    assert centre_z + sphere.size[0] < min(2 * cfg.box.size_m / 2, cfg.arena.wall_height_m)
+    assert m.geom_group[sphere.id] not in (m.geom_group[chassis.id], 0)  # rays see group 0 only

@@ -10,6 +10,7 @@ from zenfleet.config.schema import PALETTE, WorldConfig
 GROUP_SOLID = 0
 GROUP_FLOOR = 2
 GROUP_MARKER = 3
+GROUP_CONTACT = 4  # collision proxies: neither sensed nor drawn
 # Contact bits: every solid touches every solid; the floor touches only boxes, through explicit pairs.
 SOLID_BIT = 2
 
@@ -134,10 +135,18 @@ def _add_robot(world: ET.Element, cfg: WorldConfig, i: int) -> None:
     ET.SubElement(body, "joint", name=f"{name}_x", type="slide", axis="1 0 0")
     ET.SubElement(body, "joint", name=f"{name}_y", type="slide", axis="0 1 0")
     ET.SubElement(body, "joint", name=f"{name}_yaw", type="hinge", axis="0 0 1")
+    # The chassis as the LiDAR and the viewer see it (and its mass); it touches nothing itself. Contacts go
+    # through a sphere of the same radius at mid-height: everything a robot meets has vertical sides reaching
+    # above and below that sphere, so in the plane the contacts are the chassis's, and sphere contacts are
+    # closed-form where a cylinder's need the iterative convex solver (about a quarter of the physics time).
     ET.SubElement(
         body, "geom", name=f"{name}_chassis", type="cylinder", size=_f(r.radius_m, r.height_m / 2),
-        mass=repr(r.mass_kg), rgba="0.20 0.22 0.25 1", contype=str(SOLID_BIT), conaffinity=str(SOLID_BIT),
-        group=str(GROUP_SOLID), friction=_f(r.contact_friction, 0.005, 0.0001),
+        mass=repr(r.mass_kg), rgba="0.20 0.22 0.25 1", contype="0", conaffinity="0", group=str(GROUP_SOLID),
+    )
+    ET.SubElement(
+        body, "geom", name=f"{name}_contact", type="sphere", size=_f(r.radius_m), mass="0",
+        contype=str(SOLID_BIT), conaffinity=str(SOLID_BIT), group=str(GROUP_CONTACT),
+        friction=_f(r.contact_friction, 0.005, 0.0001),
     )
     ET.SubElement(
         body, "geom", name=f"{name}_heading", type="box", pos=_f(r.radius_m * 0.6, 0, r.height_m / 2),
