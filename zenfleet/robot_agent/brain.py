@@ -28,6 +28,7 @@ from zenfleet.comm.messages import (
 )
 from zenfleet.config.schema import Config
 from zenfleet.grid import GridSpec, arena_grid
+from zenfleet.robot_agent import kernels
 from zenfleet.robot_agent import observation as ob
 from zenfleet.robot_agent.box_memory import BoxMemory
 from zenfleet.robot_agent.neighbours import NeighbourTable
@@ -123,9 +124,7 @@ class RobotBrains:
         its tick one number or one per row) and return the (R, 81) float32 observation of every row. With `rows`
         (indices), only those rows perceive (inbox and frame are theirs alone); the others keep what they had."""
         rows = self._all_rows if rows is None else np.asarray(rows, dtype=np.int64)
-        for r, messages in zip(rows, inbox, strict=True):
-            for msg in messages:
-                self._hear(int(r), msg)
+        self._hear(rows, inbox)
         self._hold(frame, rows)
         self.maps.integrate(self.odom[rows], frame.lidar_m, self.cfg.world.lidar.max_range_m, rows)
         self.boxes.observe(rows, self.odom[rows], frame.box_visible, frame.box_range_m, frame.box_bearing_rad,
@@ -154,11 +153,26 @@ class RobotBrains:
 
     # --- its parts -------------------------------------------------------------------------------------
 
-    def _hear(self, row: int, msg: RobotMessage) -> None:
-        self.maps.merge(row, msg.cells, msg.values)
-        self.neighbours.hear(row, msg)
-        self.boxes.hear(row, msg.boxes, msg.tick)
-        self.heard_now[row] += 1
+    def _hear(self, rows: np.ndarray, inbox: Sequence[Sequence[RobotMessage]]) -> None:
+        """Every message of inbox[k] heard by row rows[k], in order: flattened into arrays, one kernel call."""
+        if len(rows) != len(inbox):
+            raise ValueError(f"{len(inbox)} inboxes for {len(rows)} rows")
+        heard = [(r, m) for r, messages in zip(rows.tolist(), inbox, strict=True) for m in messages]
+        if not heard:
+            return
+        msgs = [m for _, m in heard]
+        # flat lists first: numpy builds an array from a flat list of numbers far faster than from tuples
+        box = np.array([v for m in msgs for b in m.boxes for v in b], dtype=np.float64).reshape(-1, 4)
+        kernels.hear_messages(
+            np.array([r for r, _ in heard], dtype=np.int64), np.array([m.sender for m in msgs], dtype=np.int64),
+            np.array([m.tick for m in msgs], dtype=np.int64),
+            np.array([v for m in msgs for v in m.pose], dtype=np.float64).reshape(-1, 3),
+            np.array([m.intent for m in msgs], dtype=np.int64), _starts([len(m.cells) for m in msgs]),
+            np.concatenate([m.cells for m in msgs]).astype(np.uint32, copy=False),
+            np.concatenate([m.values for m in msgs]).astype(np.int8, copy=False),
+            _starts([len(m.boxes) for m in msgs]), box[:, 0].astype(np.int64), box[:, 1].copy(), box[:, 2].copy(),
+            box[:, 3].astype(np.int64), self.maps.logodds, self.cfg.mapping.l_max, self.neighbours.pose,
+            self.neighbours.heard_tick, self.neighbours.intent, self.boxes.xy, self.boxes.seen_tick, self.heard_now)
 
     def _hold(self, frame: SensorFrame, rows: np.ndarray) -> None:
         """Keep these rows' readings (what the observation and the controllers read) and their tick and pose."""
@@ -193,6 +207,13 @@ class RobotBrains:
         cells, values = self.maps.take_delta(row, cells_within(len(head), self.cfg.comm.budget_bytes, self._width))
         self.heard_now[row] = 0
         return head + robot_message_cells(cells, values, self._width)
+
+
+def _starts(counts: list[int]) -> np.ndarray:
+    """(len + 1,) offsets of consecutive runs of these lengths."""
+    out = np.zeros(len(counts) + 1, dtype=np.int64)
+    np.cumsum(counts, out=out[1:])
+    return out
 
 
 def warm(cfg: Config) -> None:

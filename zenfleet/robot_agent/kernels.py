@@ -89,6 +89,30 @@ def merge_cells(logodds_row, cells, values_q, l_max):
 
 
 @njit(cache=True, nogil=True)
+def hear_messages(rows, senders, ticks, poses, intents, cell_start, cells, values, box_start, box_ids, box_x, box_y,
+                  box_age, logodds, l_max, nb_pose, nb_heard_tick, nb_intent, box_xy, box_seen_tick, heard_now):
+    """Messages k = 0.. in order, message k heard by robot row rows[k]: its map cells merged (merge_cells), the
+    sender's pose, tick and intent kept if not older than what the row has, each box sighting adopted where it
+    is newer than the row's belief, and the row's count of messages heard this tick raised. Each message's
+    cells are cells[cell_start[k]:cell_start[k + 1]], its sightings box_*[box_start[k]:box_start[k + 1]]."""
+    for k in range(len(rows)):
+        r, j, t = rows[k], senders[k], ticks[k]
+        merge_cells(logodds[r], cells[cell_start[k]:cell_start[k + 1]], values[cell_start[k]:cell_start[k + 1]],
+                    l_max)
+        if t >= nb_heard_tick[r, j]:
+            nb_pose[r, j, 0], nb_pose[r, j, 1], nb_pose[r, j, 2] = poses[k, 0], poses[k, 1], poses[k, 2]
+            nb_heard_tick[r, j] = t
+            nb_intent[r, j] = intents[k]
+        for b in range(box_start[k], box_start[k + 1]):
+            box = box_ids[b]
+            when = t - box_age[b]
+            if when > box_seen_tick[r, box]:
+                box_xy[r, box, 0], box_xy[r, box, 1] = box_x[b], box_y[b]
+                box_seen_tick[r, box] = when
+        heard_now[r] += 1
+
+
+@njit(cache=True, nogil=True)
 def take_delta(logodds_row, sent_q_row, threshold, max_cells, l_max, q, change, cells_out, values_out):
     """Cells whose quantised value moved by at least `threshold` since last sent, the largest changes first (ties:
     lower index) and at most `max_cells`, written in index order into cells_out / values_out and marked sent.
