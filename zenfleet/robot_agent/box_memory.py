@@ -50,9 +50,8 @@ class BoxMemory:
                 self.seen_tick[row, s.box] = when
 
     def sightings(self, row: int, tick: int) -> tuple[BoxSighting, ...]:
-        known = np.flatnonzero(self.seen_tick[row] >= 0)
-        return tuple(BoxSighting(int(k), float(self.xy[row, k, 0]), float(self.xy[row, k, 1]),
-                                 int(tick - self.seen_tick[row, k])) for k in known)
+        seen, xy = self.seen_tick[row].tolist(), self.xy[row].tolist()  # Python numbers: cheap to pack
+        return tuple(BoxSighting(k, xy[k][0], xy[k][1], tick - seen[k]) for k in range(len(seen)) if seen[k] >= 0)
 
     def in_goal(self) -> np.ndarray:
         """(R, boxes): the believed position lies inside the box's own goal zone."""
