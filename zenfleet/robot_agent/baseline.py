@@ -63,6 +63,7 @@ class BaselineController:
         n = len(view.ids)
         actions = np.full(n, int(Action.STOP))
         self._stale = np.zeros(view.box_seen_tick.shape, dtype=bool)
+        self._claims_now: dict[int, list[list[int]]] = {}  # per row, this tick's (read twice)
         for r in range(n):
             actions[r] = self._act_one(r, view, view.lidar_m[r], view.box_visible[r], view.box_in_goal[r],
                                        uniforms[r])
@@ -90,7 +91,7 @@ class BaselineController:
 
     def _stuck(self, r, pose, tick) -> bool:
         """No progress (position or heading) for STUCK_TICKS while trying to move."""
-        moved = np.hypot(*(pose[:2] - self.progress_pose[r, :2])) > 0.05
+        moved = math.hypot(pose[0] - self.progress_pose[r, 0], pose[1] - self.progress_pose[r, 1]) > 0.05
         turned = abs(_wrap(pose[2] - self.progress_pose[r, 2])) > 0.3
         if moved or turned or tick == 0:
             self.progress_pose[r] = pose
@@ -103,8 +104,9 @@ class BaselineController:
         known = view.box_seen_tick[r] >= 0
         k = self.target[r]
         if k >= 0:
-            d = np.hypot(*(box_xy[r, k] - pose[:2]))
-            near_goal = np.hypot(*(box_xy[r, k] - view.goal_xy[k])) < GOAL_DEPTH_M
+            d = math.hypot(box_xy[r, k, 0] - pose[0], box_xy[r, k, 1] - pose[1])
+            goal = view.goal_xy[k]
+            near_goal = math.hypot(box_xy[r, k, 0] - goal[0], box_xy[r, k, 1] - goal[1]) < GOAL_DEPTH_M
             if not known[k] or near_goal:
                 if near_goal and self.pushing[r]:
                     self.backoff[r] = 3  # leave the delivered box where it is
@@ -115,14 +117,15 @@ class BaselineController:
         claims = self._claims(r, view)
         k = self.target[r]
         if k >= 0:
-            mine = np.hypot(*(box_xy[r, k] - pose[:2]))
-            closer = [j for j in claims[k] if np.hypot(*(box_xy[r, k] - view.neighbour_pose[r, j, :2])) < mine]
+            mine = math.hypot(box_xy[r, k, 0] - pose[0], box_xy[r, k, 1] - pose[1])
+            closer = [j for j in claims[k] if math.hypot(box_xy[r, k, 0] - view.neighbour_pose[r, j, 0],
+                                                            box_xy[r, k, 1] - view.neighbour_pose[r, j, 1]) < mine]
             if len(closer) >= MAX_PUSHERS:
                 self._release(r)
         if self.target[r] < 0:
             free = [k for k in np.flatnonzero(known & ~in_goal) if len(claims[k]) < MAX_PUSHERS]
             if free:
-                dists = [np.hypot(*(box_xy[r, k] - pose[:2])) for k in free]
+                dists = [math.hypot(box_xy[r, k, 0] - pose[0], box_xy[r, k, 1] - pose[1]) for k in free]
                 self.target[r] = free[int(np.argmin(dists))]
                 self.pushing[r] = False
 
@@ -132,45 +135,53 @@ class BaselineController:
 
     def _claims(self, r, view) -> list[list[int]]:
         """Per box, the neighbours heard recently that say they work on it."""
-        intent = view.neighbour_intent[r]
-        out: list[list[int]] = [[] for _ in range(view.box_xy.shape[1])]
-        for j in np.flatnonzero(view.neighbour_recent[r] & (intent >= 0)):
-            out[int(intent[j])].append(int(j))
+        out = self._claims_now.get(r)
+        if out is None:
+            intent = view.neighbour_intent[r]
+            out = self._claims_now[r] = [[] for _ in range(view.box_xy.shape[1])]
+            for j in np.flatnonzero(view.neighbour_recent[r] & (intent >= 0)).tolist():
+                out[int(intent[j])].append(j)
         return out
 
     def _push(self, r, view, pose, lidar) -> int:
         k = self.target[r]
-        box = view.box_xy[r, k]
-        goal = view.goal_xy[k]
-        u = (goal - box) / max(np.hypot(*(goal - box)), 1e-6)
-        normal = np.array([-u[1], u[0]])
+        bx, by = view.box_xy[r, k].tolist()
+        gx, gy = view.goal_xy[k].tolist()
+        norm = max(math.hypot(gx - bx, gy - by), 1e-6)
+        ux, uy = (gx - bx) / norm, (gy - by) / norm  # towards the goal
+        nx, ny = -uy, ux
         slot = self._slot(r, view, k)
-        behind = box - u * (self.half_diag + self.radius + 0.06) + normal * slot
-        rel = pose[:2] - box
-        box_dist = np.hypot(*rel)
-        push_heading = math.atan2(u[1], u[0])
+        reach = self.half_diag + self.radius + 0.06
+        behind_x, behind_y = bx - ux * reach + nx * slot, by - uy * reach + ny * slot
+        px, py, yaw = pose.tolist()
+        rx, ry = px - bx, py - by
+        box_dist = math.hypot(rx, ry)
+        along, across = rx * ux + ry * uy, rx * nx + ry * ny
+        push_heading = math.atan2(uy, ux)
+        box = np.array([bx, by])
         if self.pushing[r]:
             bearing = self._bearing(pose, box)
-            lateral = float(np.dot(rel, normal)) - slot
+            lateral = across - slot
             if box_dist > self.half_diag + self.radius + 0.3 or abs(bearing) > 0.9 or abs(lateral) > 0.2 \
-                    or np.dot(rel, u) > 0:
+                    or along > 0:
                 self.pushing[r] = False  # contact lost or the box slid off: approach again
             else:
-                err = _wrap(push_heading - pose[2])
+                err = _wrap(push_heading - yaw)
                 if abs(err) > PUSH_ALIGN_RAD:
                     return int(Action.TURN_LEFT if err > 0 else Action.TURN_RIGHT)
                 return int(Action.FORWARD)
-        if np.hypot(*(pose[:2] - behind)) < 0.12:
-            err = _wrap(push_heading - pose[2])
+        if math.hypot(px - behind_x, py - behind_y) < 0.12:
+            err = _wrap(push_heading - yaw)
             if abs(err) <= PUSH_ALIGN_RAD:
                 self.pushing[r] = True
                 return int(Action.FORWARD)
             return int(Action.TURN_LEFT if err > 0 else Action.TURN_RIGHT)
-        waypoint = behind
-        if np.dot(rel, u) > -0.1 and box_dist < 1.0:
+        waypoint = np.array([behind_x, behind_y])
+        if along > -0.1 and box_dist < 1.0:
             # On the goal side of the box: go round it on the side the robot is on.
-            side = 1.0 if np.dot(rel, normal) >= 0 else -1.0
-            waypoint = box + normal * side * (self.half_diag + self.radius + 0.25) - u * 0.2
+            side = 1.0 if across >= 0 else -1.0
+            off = self.half_diag + self.radius + 0.25
+            waypoint = np.array([bx + nx * side * off - ux * 0.2, by + ny * side * off - uy * 0.2])
         return self._steer(pose, waypoint, lidar, ignore=(box, self.half_diag + 0.1))
 
     def _slot(self, r, view, k) -> float:
@@ -223,7 +234,7 @@ class BaselineController:
         blocked = front < AVOID_M
         if blocked and ignore is not None:
             centre, radius = ignore
-            d = np.hypot(*(centre - pose[:2]))
+            d = math.hypot(centre[0] - pose[0], centre[1] - pose[1])
             blocked = not (abs(self._bearing(pose, centre)) < 0.6 and d < front + radius + 0.2)
         if blocked and abs(err) < math.pi / 2:
             return int(Action.TURN_LEFT if lidar[self._left].mean() >= lidar[self._right].mean()
