@@ -9,6 +9,7 @@ STAMP := $(VENV)/.zenfleet-installed
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m zenfleet.robot_agent  # compile the robot core's kernels into numba's cache, once
 	@touch $(STAMP)
 
 demo: $(STAMP)

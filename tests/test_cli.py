@@ -108,3 +108,12 @@ def test_a_killed_run_leaves_readable_records(tmp_path, sig, status):
     assert tomllib.loads((run / "config.toml").read_text())["world"]["episode_steps"] == 100000
     rows = (run / "trajectory.csv").read_text().splitlines()
     assert len(rows) >= 1 + 50 * 10
+
+
+def test_a_robot_process_loads_the_compiled_core_but_not_scipy():
+    """numba imports scipy only for a version check; one robot process per robot cannot spare its ~12 MB."""
+    probe = ("import sys\nfrom zenfleet import cli\ntry:\n    cli.main(['robot', '--help'])\nexcept SystemExit:\n"
+             "    pass\nprint('numba' in sys.modules, sys.modules.get('scipy', 'absent') is None)")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "True True"

@@ -58,7 +58,7 @@ def test_bad_live_commands_are_refused_and_change_nothing(m, fragment):
     ack = c.submit(m)
     assert ack is not None and ack["seq"] == 7 and not ack["ok"] and fragment in ack["error"], ack
     b = c.boundary(3)
-    assert not b.timeline_changed and not b.robot_actions and not b.acks
+    assert not b.timeline_changed and not b.robot_commands and not b.acks
     assert c.timeline.to_list() == before
 
 
@@ -69,7 +69,7 @@ def test_good_live_commands_are_queued_for_the_boundary():
         assert c.submit(m) is None
     assert c.submit(msg("status")) is None  # the world answers status itself
     b = c.boundary(5)
-    assert b.timeline_changed and [f.action for _, f in b.robot_actions] == ["hang", "kill"]
+    assert b.timeline_changed and [(seq, f.action) for seq, f in b.robot_commands] == [(7, "hang"), (7, "kill")]
     state = c.timeline.state_at(5)
     assert state.delay == 2 and state.jitter == 1 and state.link_p(3, 8) == 0.25 and not state.partition
 

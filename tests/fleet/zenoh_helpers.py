@@ -194,13 +194,16 @@ class Inbox:
         self.bus = bus
         self.messages: list[Message] = []
 
-    def drain(self, timeout_s: float = 0.0) -> int:
-        """Move queued messages here; wait up to timeout_s for the first one. Returns how many moved."""
+    def drain(self, timeout_s: float = 0.0, limit: int = 10_000) -> int:
+        """Move queued messages here (at most `limit`, so that a stream that never ends cannot keep a caller's
+        deadline from being checked); wait up to timeout_s for the first one. Returns how many moved."""
         moved = 0
         first = self.bus.get(timeout_s) if timeout_s > 0 else self.bus.get(0.0001)
         while first is not None:
             self.messages.append(first)
             moved += 1
+            if moved >= limit:
+                break
             first = self.bus.get(0.0001)
         return moved
 

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from tests.conftest import make_config
 from zenfleet.comm.messages import RobotReport
-from zenfleet.world_server.reports import check_ledger, join_reports
+from zenfleet.grid import GridSpec
+from zenfleet.world_server.reports import FleetReports, check_ledger, join_reports
 
 N, CELLS = 3, 4
 
@@ -41,3 +43,23 @@ def test_after_a_router_gap_what_never_arrived_is_lost_in_flight():
     _, ledger, _, reported = join_reports(reports, N, CELLS)
     check = check_ledger(ledger, reported, np.array([True, True, False]), link_gaps=1)
     assert check["ledger_ok"] and ledger.lost_in_flight[0, 1] == 1 and ledger.totals()["lost_in_flight"] == 1
+
+
+class _World:
+    """What the reports are read against: a 2 x 2 grid, all free, one box delivered."""
+
+    grid = GridSpec(cell_m=1.0, x0_m=0.0, y0_m=0.0, nx=2, ny=2)
+    ground_truth_map = np.zeros((2, 2), dtype=np.int8)
+    delivered = np.array([True, False])
+    tick = 5
+
+
+def test_a_timeline_row_counts_the_robots_that_reported_that_tick_as_live():
+    reports = FleetReports(make_config(f"world.n_robots={N}"), _World())
+    assert reports.timeline_row(5) is None and reports.missing([0, 1, 2], 5) == [0, 1, 2]
+    reports.latest = {0: _report(0, {1: 4}, {}), 1: _report(1, {}, {0: 4})}
+    reports.latest[1].logodds[:] = -3.0  # robot 1 knows every cell is free
+    row = reports.timeline_row(5)
+    assert row["alive"] == 2 and row["map_accuracy"] == 50.0 and row["map_accuracy_union"] == 100.0
+    assert row["transport"] == 1 and row["messages_sent"] == 4 and row["messages_delivered"] == 4
+    assert reports.timeline_row(6) is None and reports.missing([0, 1, 2], 5) == [2]

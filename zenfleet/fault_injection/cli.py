@@ -6,7 +6,7 @@
   cut LINK          a link delivers nothing;  heal [LINK]: undo cuts and partitions (or one cut)
   partition G/G     e.g. 0-4/5-9: links between groups deliver nothing
   silence R         robot R stops sending;  unsilence R
-  kill R            SIGKILL robot R's process;  hang R [S]: SIGSTOP it (for S seconds)
+  kill R            SIGKILL robot R's process;  hang R [S]: SIGSTOP it (for S simulated seconds)
   revive R          respawn a killed robot (it remembers nothing) or SIGCONT a hung one
   status            the faults in force and the robots alive
 

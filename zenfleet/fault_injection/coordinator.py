@@ -1,16 +1,16 @@
 """The world's side of fault injection: scheduled and live faults applied at tick boundaries (no I/O here).
 
 Link-level faults become a new FaultState in the timeline from the boundary's tick on (robots receive the
-timeline and apply it in their receive paths); robot-level faults (kill, hang, revive) are handed to the
-world server to carry out. Live commands queue until the next boundary, so they take effect by the next
-tick, and every one is acknowledged."""
+timeline and apply it in their receive paths); live robot-level commands (kill, hang, revive) are handed on
+for the robot-fault executor (outages.py, which holds the schedule's own) to decide. Live commands queue
+until the next boundary, so they take effect by the next tick, and every one is acknowledged."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 from zenfleet.comm.messages import ControlMessage
-from zenfleet.fault_injection.plan import RobotFault, build_timeline, robot_faults
+from zenfleet.fault_injection.plan import RobotFault, build_timeline
 from zenfleet.fault_injection.state import ACTIONS, LINK_ACTIONS, FaultError, apply, parse_robot
 
 
@@ -21,7 +21,7 @@ class Boundary:
     tick: int
     timeline_changed: bool = False
     link_changes: list[dict] = field(default_factory=list)  # applied link-level commands, for events.jsonl
-    robot_actions: list[tuple[int | None, RobotFault]] = field(default_factory=list)  # (live seq or None, fault)
+    robot_commands: list[tuple[int, RobotFault]] = field(default_factory=list)  # live (seq, fault), in order
     acks: list[dict] = field(default_factory=list)
 
 
@@ -29,7 +29,6 @@ class FaultCoordinator:
     def __init__(self, faults, n: int, mode: str = "lockstep"):
         self.n = n
         self.timeline = build_timeline(faults, n, mode)
-        self.schedule = robot_faults(faults, n)
         self.scheduled_links = scheduled_link_changes(faults)
         self._queued: list[ControlMessage] = []
 
@@ -48,9 +47,9 @@ class FaultCoordinator:
         return None
 
     def boundary(self, tick: int) -> Boundary:
-        """Apply what is due at `tick`: the schedule's robot faults and every queued live command."""
+        """Apply what is due at `tick`: every queued live command (the schedule's link changes are already in
+        the timeline: listed here as they take effect)."""
         out = Boundary(tick)
-        out.robot_actions = [(None, f) for f in self.schedule if f.tick == tick]
         out.link_changes = [c for c in self.scheduled_links if c["tick"] == tick]  # already in the timeline
         queued, self._queued = self._queued, []
         for msg in queued:
@@ -63,7 +62,7 @@ class FaultCoordinator:
                                          "source": "live"})
                 out.acks.append({"seq": msg.seq, "ok": True, "effective_tick": tick})
             else:
-                out.robot_actions.append((msg.seq, RobotFault(tick, msg.command, parse_robot(target, self.n), args)))
+                out.robot_commands.append((msg.seq, RobotFault(tick, msg.command, parse_robot(target, self.n), args)))
         return out
 
     def status(self, tick: int) -> dict:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -14,6 +15,7 @@ from zenfleet.comm.credentials import pems, read_credentials, write_router_confi
 from zenfleet.comm.messages import MessageLimits
 from zenfleet.comm.zenoh_session import Bus, client_config_for, router_config
 from zenfleet.config import Config
+from zenfleet.fault_injection.outages import CONTINUE, KILL, RESPAWN, STOP
 from zenfleet.fault_injection.plan import dropped_robots
 from zenfleet.fleet.children import ChildFailed, Children, describe_exit, exit_status
 from zenfleet.run_record import METRICS, RunRecord
@@ -21,6 +23,19 @@ from zenfleet.sim import print_summary
 from zenfleet.viz.session import ViewerUnavailable, VizPlan
 
 ROUTER_RESTART_LIMIT = 3  # per run: a router that keeps dying is a failed run
+
+
+def _wait_for_kernels(kernels: subprocess.Popen, timeout_s: float) -> None:
+    """Until the kernel warm-up is done. If it failed, say so: each robot then loads or compiles them itself."""
+    try:
+        _, err = kernels.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        kernels.kill()
+        _, err = kernels.communicate()
+    if kernels.returncode != 0:
+        tail = (err or b"").decode(errors="replace").strip().splitlines()[-1:] or ["no message"]
+        print(f"zenfleet run: warming the robots' kernels failed ({tail[0]}); robots compile their own",
+              file=sys.stderr)
 
 
 def local_endpoint(endpoint: str) -> str:
@@ -47,14 +62,14 @@ class FleetSupervisor:
         self.progress: dict = {}
         self.robot_args: dict[str, list[str]] = {}
         self.operator: Bus | None = None
-        self.resume_at: dict[str, float] = {}  # hung robots to SIGCONT at a monotonic time
-        self.hang_ticks: dict[str, int] = {}
+        self.kernels: subprocess.Popen | None = None  # the robots' kernel warm-up (python -m zenfleet.robot_agent)
         self.interrupted = False
         self.world_ended = False  # the world's ENDED line: its last tick is done
         self.router_args: list[str] = []
         self.router_restarts = 0
         self.pids: list[dict] = []
-        self.faulted: dict[str, str] = {}  # robot -> "killed" or "hung" by fault injection (what revive undoes)
+        self.killed: set[str] = set()  # robots this launcher killed for fault injection: the only ones it respawns
+        self.stopped: set[str] = set()  # robots it stopped (SIGSTOP) and has not continued
 
     def _on_sigint(self, signum, frame) -> None:
         # Raised wherever the main thread is; if that is inside a Zenoh callback the binding may swallow the
@@ -96,6 +111,10 @@ class FleetSupervisor:
         try:
             files = self._zenoh_files()
             config_path = str(self.run_dir / "config.toml")
+            # The robots' compiled kernels, loaded (or compiled into numba's cache, the first time) once here
+            # while the router and the world start: ten robots must not all compile them at once.
+            self.kernels = subprocess.Popen([sys.executable, "-m", "zenfleet.robot_agent"],
+                                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
             self.router_args = ["router", "--config", str(files["router"])]
             self._spawn("router", self.router_args)
             self.children.wait_ready(["router"], cfg.fleet.startup_timeout_s)
@@ -106,6 +125,7 @@ class FleetSupervisor:
             operator = read_credentials(files["operator"])
             self.operator = Bus(client_config_for(operator))
             self.operator.subscribe(keys.world(self.record.run_id, "process"))
+            _wait_for_kernels(self.kernels, cfg.fleet.startup_timeout_s)
             dropped = set(dropped_robots(cfg.seed, n, cfg.faults.dropout))
             for i in range(n):
                 name = robot_subject(i)
@@ -219,52 +239,48 @@ class FleetSupervisor:
                           restart_s=round(time.monotonic() - down, 3))
 
     def _process_faults(self) -> None:
-        """Kill, hang and revive requests from the world (scheduled or from `zenfleet fault`)."""
-        now = time.monotonic()
-        for name, due in list(self.resume_at.items()):
-            if now >= due:
-                self.children.signal(name, signal.SIGCONT)
-                del self.resume_at[name]
-                self.faulted.pop(name, None)
-                self.record.event("robot_resumed", self.hang_ticks.pop(name, 0), robot=name, t_mono=now)
+        """The process operations the world asks for on world/process: the robot faults it decided (scheduled
+        or from `zenfleet fault`, README Faults), carried out on the processes this launcher owns. Recorded as
+        robot_kill_sent, robot_stop_sent, robot_continue_sent, robot_respawned, or robot_fault_refused where
+        the process is not one it can do that to (an external robot, one it did not kill or stop)."""
         while self.operator is not None and (m := self.operator.get(0.0)) is not None:
             if m.kind != "put":
                 continue
             try:
                 req = json.loads(m.payload)
-                robot, action, tick = int(req["robot"]), str(req["action"]), int(req.get("tick", 0))
+                robot, operation, tick = int(req["robot"]), str(req["operation"]), int(req.get("tick", 0))
             except (ValueError, KeyError, TypeError):
                 continue
-            if not 0 <= robot < self.cfg.world.n_robots:
-                continue
-            name = robot_subject(robot)
-            child = self.children.children.get(name)  # None: never started here (external, dropped out)
-            running = child is not None and child.proc.poll() is None
-            if action == "kill" and running:
-                child.expected_exit = True
-                self.children.signal(name, signal.SIGKILL)
-                self.faulted[name] = "killed"
-                self.record.event("robot_kill_sent", tick, robot=name, t_mono=time.monotonic())
-            elif action == "hang" and running:
-                self.children.signal(name, signal.SIGSTOP)
-                self.faulted[name] = "hung"
-                if req.get("args"):
-                    self.resume_at[name] = time.monotonic() + float(req["args"][0])
-                    self.hang_ticks[name] = tick
-                self.record.event("robot_stop_sent", tick, robot=name, t_mono=time.monotonic())
-            elif action == "revive" and self.faulted.get(name) == "hung" and running:
-                self.children.signal(name, signal.SIGCONT)
-                self.resume_at.pop(name, None)
-                del self.faulted[name]
-                self.record.event("robot_resumed", tick, robot=name, t_mono=time.monotonic())
-            elif action == "revive" and self.faulted.get(name) == "killed" and not running:
-                # Only a robot this launcher started and killed: a fresh process that remembers nothing.
-                del self.faulted[name]
-                self._spawn(name, self.robot_args[name])
-                self.record.event("robot_respawned", tick, robot=name, t_mono=time.monotonic())
-            elif action == "revive":
-                self.record.event("robot_revive_refused", tick, robot=name,
-                                  reason="not a robot this launcher started and killed or hung")
+            if 0 <= robot < self.cfg.world.n_robots:
+                self._operate(robot, operation, tick)
+
+    def _operate(self, robot: int, operation: str, tick: int) -> None:
+        name = robot_subject(robot)
+        child = self.children.children.get(name)  # None: never started here (external, dropped out)
+        running = child is not None and child.proc.poll() is None
+        if operation == KILL and running:
+            child.expected_exit = True
+            self.children.signal(name, signal.SIGKILL)  # a stopped process dies of it too
+            self.stopped.discard(name)
+            self.killed.add(name)
+            kind = "robot_kill_sent"
+        elif operation == STOP and running:
+            self.children.signal(name, signal.SIGSTOP)
+            self.stopped.add(name)
+            kind = "robot_stop_sent"
+        elif operation == CONTINUE and running and name in self.stopped:
+            self.children.signal(name, signal.SIGCONT)
+            self.stopped.discard(name)
+            kind = "robot_continue_sent"
+        elif operation == RESPAWN and name in self.killed and not running:
+            self.killed.discard(name)
+            self._spawn(name, self.robot_args[name])  # a fresh process that remembers nothing
+            kind = "robot_respawned"
+        else:
+            self.record.event("robot_fault_refused", tick, robot=robot, process=name, operation=operation,
+                              reason=f"{name} is not a process this launcher can {operation}")
+            return
+        self.record.event(kind, tick, robot=robot, process=name, t_mono=time.monotonic())
 
     def _show_progress(self) -> None:
         if self.quiet:
@@ -279,8 +295,11 @@ class FleetSupervisor:
 
     def _teardown(self) -> None:
         """The world first (it writes what it has), then robots and the router."""
+        if self.kernels is not None and self.kernels.poll() is None:  # a run that failed while they warmed
+            self.kernels.kill()
+            self.kernels.wait()
         kids = self.children.children
-        for name in list(self.resume_at):  # a stopped process cannot act on SIGTERM
+        for name in sorted(self.stopped):  # a stopped process cannot act on SIGTERM
             self.children.signal(name, signal.SIGCONT)
         if self.operator is not None:
             self.operator.close()

@@ -7,9 +7,10 @@ import time
 import numpy as np
 
 from zenfleet.config.schema import Config
+from zenfleet.episode_record import EpisodeRecorder
 from zenfleet.metrics import timeline_row
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
-from zenfleet.run_record import METRICS_EVERY_TICKS, RunRecord
+from zenfleet.run_record import RunRecord
 from zenfleet.topologies.graphs import edges_of
 from zenfleet.twin.fleet_env import FleetEnv
 
@@ -25,86 +26,62 @@ def run_episode(cfg: Config, record: RunRecord | None = None, steps: int | None 
     env.reset(cfg.seed, options)
     controller.reset()
     steps = cfg.world.episode_steps if steps is None else steps
-    world, core = env.world, env.core
-    viz = _viz(cfg, record, env) if record is not None else None
-    if record is not None:
-        record.event("episode_started", 0, seed=cfg.seed, topology=env.topology.name,
-                     edges=edges_of(env.adjacency), robot_poses=world.robot_poses(), box_poses=world.box_poses())
-    seen_events = 0
+    world = env.world
     started = time.perf_counter()
     control_s = 0.0
+
+    def metrics() -> dict:
+        return _metrics(env, cfg, started, control_s)
+
+    plan, recorder = _recorder(cfg, record, env, metrics) if record is not None else (None, None)
+    if recorder is not None:
+        recorder.event("episode_started", 0, seed=cfg.seed, topology=env.topology.name,
+                       edges=edges_of(env.adjacency), robot_poses=world.robot_poses(), box_poses=world.box_poses())
+    seen_events = 0
     for _ in range(steps):
         tick = world.tick
-        seen_events = _record_events(record, viz, env, seen_events)
+        if recorder is not None:  # the last step's events (faults at its boundary, the task's)
+            recorder.events(env.events[seen_events:])
+            seen_events = len(env.events)
         uniforms = np.stack([r.random(N_UNIFORMS) for r in rngs])
         t0 = time.perf_counter()
-        actions, intents = controller.act(env.brains, env.frame, env.obs, uniforms)
+        decision = controller.decide(env.brains.view(), env.obs, uniforms)
+        actions = decision.actions
         control_s += time.perf_counter() - t0
-        if record is not None:
-            poses = world.robot_poses()
-            record.trajectory(tick, poses, world.robot_velocities(), actions)
-            if tick % cfg.fleet.report_every_ticks == 0:
-                _timeline(record, viz, env, tick)
-            if viz is not None:
-                viz.tick(tick, poses, world.box_poses(), world.delivered, env.alive, env.frame.lidar_m,
-                         core.faults[0].edges(env.adjacency, env.alive, tick))
-                if tick % cfg.viz.map_every_ticks == 0:
-                    classes = env.brains.maps.classes()
-                    for i in np.flatnonzero(env.alive):
-                        viz.robot_map(int(i), classes[i])
-        env.step_arrays(actions, intents)
-        if record is not None and world.tick % METRICS_EVERY_TICKS == 0:
-            record.write_metrics(_metrics(env, cfg, started, control_s) | {"partial": True})
+        if recorder is not None:
+            recorder.tick(tick, actions, env.alive, env.frame.lidar_m,
+                          lambda t: env.core.faults[0].edges(env.adjacency, env.alive, t), env.brains.maps.classes)
+        env.step_arrays(actions, decision.intents, decision.forget)
+        if recorder is not None:
+            recorder.stepped()
         if world.done:
             break
     env.finish()
-    metrics = _metrics(env, cfg, started, control_s)
-    if record is not None:
-        _record_events(record, viz, env, seen_events)
-        _timeline(record, viz, env, world.tick)
-        record.write_metrics(metrics)
-        record.save_maps(env.brains.maps.logodds, world.ground_truth_map, core.grid, env.alive)
-        _finish_viz(cfg, record, viz)
-    return metrics
+    final = metrics()
+    if recorder is not None:
+        recorder.events(env.events[seen_events:])
+        recorder.finish(final, env.brains.maps.logodds, env.alive)
+        if plan is not None:
+            plan.finish()
+    return final
 
 
-def _record_events(record, viz, env, seen: int) -> int:
-    if record is None:
-        return seen
-    new = env.events[seen:]
-    for event in new:
-        record.event(event["kind"], event["tick"], **{k: v for k, v in event.items() if k not in ("kind", "tick")})
-    if viz is not None and new:
-        viz.events(env.world.tick, new, env.world.robot_poses())
-    return seen + len(new)
+def _recorder(cfg: Config, record: RunRecord, env: FleetEnv, metrics):
+    """(the viz plan or None, the episode's recorder) of a twin run into `record`."""
+    plan = viz = None
+    if cfg.viz.mode != "none":
+        from zenfleet.viz.session import VizPlan, WorldViz
 
+        plan = VizPlan(cfg, record.path, single_process=True)
+        plan.start()
+        viz = WorldViz(cfg, record.run_id, plan.target("world"), env.world.ground_truth_map, env.core.grid)
 
-def _timeline(record, viz, env, tick: int) -> None:
-    row = timeline_row(env.cfg, tick=tick, logodds=env.brains.maps.logodds, ground_truth=env.world.ground_truth_map,
-                       alive=env.alive, delivered=env.world.delivered, ledger=env.ledger)
-    record.timeline(row)
-    if viz is not None:
-        viz.metrics(row)
+    def row(tick: int) -> dict:
+        return timeline_row(cfg, tick=tick, logodds=env.brains.maps.logodds, ground_truth=env.world.ground_truth_map,
+                            alive=env.alive, delivered=env.world.delivered, ledger=env.ledger)
 
-
-def _viz(cfg: Config, record: RunRecord, env: FleetEnv):
-    if cfg.viz.mode == "none":
-        return None
-    from zenfleet.viz.session import VizPlan, WorldViz
-
-    record.viz_plan = VizPlan(cfg, record.path, single_process=True)
-    record.viz_plan.start()
-    return WorldViz(cfg, record.run_id, record.viz_plan.target("world"), env.world.ground_truth_map, env.core.grid)
-
-
-def _finish_viz(cfg: Config, record: RunRecord, viz) -> None:
-    if viz is not None:
-        viz.close()
-        record.viz_plan.finish()
-    if cfg.viz.figures:
-        from zenfleet.viz.figures import write_figures
-
-        write_figures(record.path)
+    return plan, EpisodeRecorder(cfg, record, env.world, env.core.grid, row, lambda: metrics() | {"partial": True},
+                                 viz)
 
 
 def _metrics(env: FleetEnv, cfg: Config, started: float, control_s: float) -> dict:

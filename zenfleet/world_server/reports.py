@@ -1,4 +1,4 @@
-"""The robots' reports joined at the world: their maps, both ends of the message ledger, and its check."""
+"""The robots' reports at the world: joined (maps, both ends of the ledger), checked, made into rows and metrics."""
 
 from __future__ import annotations
 
@@ -6,6 +6,55 @@ import numpy as np
 
 from zenfleet.comm.ledger import MessageLedger
 from zenfleet.comm.messages import RobotReport
+from zenfleet.config import Config
+from zenfleet.metrics import fleet_metrics, timeline_row
+from zenfleet.world_server.presence import Presence
+
+
+class FleetReports:
+    """Each robot's latest report (`latest`, filled by the inbox), as the world's metrics read them: robots
+    report every fleet.report_every_ticks and once more after the final frame."""
+
+    def __init__(self, cfg: Config, world):
+        self.cfg, self.world = cfg, world
+        self.n = cfg.world.n_robots
+        self.n_cells = world.grid.nx * world.grid.ny
+        self.latest: dict[int, RobotReport] = {}
+
+    def joined(self):
+        """join_reports of the latest reports."""
+        return join_reports(self.latest, self.n, self.n_cells)
+
+    def missing(self, robots, tick: int) -> list[int]:
+        """Those of `robots` whose report of `tick` has not come."""
+        return [int(i) for i in robots if int(i) not in self.latest or self.latest[int(i)].tick != tick]
+
+    def timeline_row(self, tick: int) -> dict | None:
+        """A timeline.csv row from the reports of `tick` (None: none came), the robots that sent one counted
+        as live."""
+        current = [i for i, r in self.latest.items() if r.tick == tick]
+        if not current:
+            return None
+        logodds, ledger, _, _ = self.joined()
+        alive = np.zeros(self.n, dtype=bool)
+        alive[current] = True
+        return timeline_row(self.cfg, tick=tick, logodds=logodds, ground_truth=self.world.ground_truth_map,
+                            alive=alive, delivered=self.world.delivered, ledger=ledger)
+
+    def metrics(self, topology: str, adjacency: np.ndarray, presence: Presence, expected: np.ndarray) -> dict:
+        """fleet_metrics from the final reports, with the ledger check."""
+        logodds, ledger, rejected, reported = self.joined()
+        # A robot that was lost at some point (killed: its process, and its counts, started over) or never
+        # reported has only part of its side of the ledger.
+        check = check_ledger(ledger, reported & ~presence.restarted, expected, presence.link_gaps)
+        world = self.world
+        out = fleet_metrics(
+            self.cfg, tick=world.tick, seed=self.cfg.seed, topology=topology, box_colours=world.box_colours,
+            delivered=world.delivered, logodds=logodds, ground_truth=world.ground_truth_map, ledger=ledger,
+            rejected=rejected, alive=reported & presence.alive,  # a killed robot's last report is not a live map
+            adjacency=adjacency,
+        )
+        return out | check
 
 
 def join_reports(reports: dict[int, RobotReport], n: int, n_cells: int):
