@@ -23,8 +23,8 @@ from zenfleet.policy.checkpoint import PolicyMeta, torch_weights  # noqa: E402
 from zenfleet.policy.network import init_policy  # noqa: E402
 from zenfleet.policy.runtime import NumpyPolicy, sample_actions  # noqa: E402
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng  # noqa: E402
-from zenfleet.twin.fleet_env import FleetEnv  # noqa: E402
 from zenfleet.twin.fleet_batch import FleetBatch  # noqa: E402
+from zenfleet.twin.fleet_env import FleetEnv  # noqa: E402
 from zenfleet.twin.runner import run_episode  # noqa: E402
 from zenfleet.world_server.world_batch import WorldBatch  # noqa: E402
 
