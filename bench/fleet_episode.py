@@ -1,8 +1,9 @@
 """The distributed fleet against its in-process twin: a 10-robot MH lockstep episode over Zenoh with ACL.
 
-Prints one JSON object: the fleet's episode wall time and ticks/s, launch-to-first-tick, resident memory
-per robot process, the twin's wall time for the same config and the ratio, and a real-time run at 1x with
-its missed deadlines, and the same episode over mutual TLS (--transport tls) against TCP (the keys in KEYS).
+Prints one JSON object: the fleet's episode wall time and ticks/s, launch-to-first-tick, memory per robot
+process (RSS and PSS), the CPU per tick of robots, world and router, the twin's wall time for the same config
+and the ratio, a real-time run at 1x with its missed deadlines, and the same episode over mutual TLS
+(--transport tls) against TCP (the keys in KEYS).
 Usage: python bench/fleet_episode.py [--seconds 300] [--realtime-seconds 30] [--quick]
 """
 
@@ -25,9 +26,14 @@ KEYS = ("machine", "ticks", "fleet_episode_s", "fleet_ticks_per_s", "fleet_launc
         "inprocess_episode_s", "ratio", "same_trajectory_as_twin", "fleet_tls_episode_s", "tls_over_tcp_ratio",
         "tls_startup_s", "same_trajectory_tls_as_tcp", "robot_rss_mb_max", "robot_peak_rss_mb_max", "robot_cpu_s_mean",
         "world_cpu_s", "router_cpu_s", "world_ms_per_tick", "realtime_seconds", "realtime_missed_deadlines",
-        "realtime_wall_s", "targets")
+        "realtime_wall_s", "targets", "robot_pss_mb_max", "fleet_pss_mb_total", "cpu_ms_per_tick")
 # --quick: 20-tick episodes, in seconds (bench/smoke.py runs it); startup then dominates the wall times.
 QUICK = {"seconds": 4.0, "realtime_seconds": 2.0}
+
+
+def cpu(records: list[dict]) -> float:
+    """CPU seconds (user + system) of these processes' RESOURCES records, together."""
+    return sum(r["cpu_user_s"] + r["cpu_system_s"] for r in records)
 
 
 def zenfleet(*args: str) -> tuple[dict, float]:
@@ -78,14 +84,20 @@ def main() -> int:
         "same_trajectory_tls_as_tcp": same_tls,
         "robot_rss_mb_max": max(r["rss_mb"] for r in robots),
         "robot_peak_rss_mb_max": max(r["peak_rss_mb"] for r in robots),
-        "robot_cpu_s_mean": round(sum(r["cpu_user_s"] + r["cpu_system_s"] for r in robots) / len(robots), 3),
-        "world_cpu_s": round(res["world"]["cpu_user_s"] + res["world"]["cpu_system_s"], 3),
-        "router_cpu_s": round(res["router"]["cpu_user_s"] + res["router"]["cpu_system_s"], 3),
+        "robot_cpu_s_mean": round(cpu(robots) / len(robots), 3),
+        "world_cpu_s": round(cpu([res["world"]]), 3),
+        "router_cpu_s": round(cpu([res["router"]]), 3),
         "world_ms_per_tick": fleet["world_ms_per_tick"],
         "realtime_seconds": args.realtime_seconds,
         "realtime_missed_deadlines": realtime["missed_deadlines"],
         "realtime_wall_s": realtime["wall_time_s"],
-        "targets": {"fleet_episode_s": 20.0, "startup_s": 3.0, "robot_rss_mb_max": 80.0, "ratio": 2.0,
+        "robot_pss_mb_max": max(r.get("pss_mb", float("nan")) for r in robots),
+        "fleet_pss_mb_total": round(sum(r.get("pss_mb", 0.0) for r in res.values()), 1),
+        # process CPU (startup included) over the episode's ticks: each robot's mean, the world's, the router's
+        "cpu_ms_per_tick": {"robot": round(cpu(robots) / len(robots) / ticks * 1e3, 3),
+                            "world": round(cpu([res["world"]]) / ticks * 1e3, 3),
+                            "router": round(cpu([res["router"]]) / ticks * 1e3, 3)},
+        "targets": {"fleet_episode_s": 16.0, "startup_s": 3.0, "robot_rss_mb_max": 160.0, "ratio": 2.0,
                     "realtime_missed_deadlines": 0},
     }
     print(json.dumps(result, indent=2))

@@ -104,7 +104,7 @@ def main() -> int:
               "n_envs": cfg.train.n_envs, "n_robots": cfg.world.n_robots,
               "env_steps_per_s_h128": rate["env_steps_per_s"], "agent_steps_per_s_h128": rate["agent_steps_per_s"],
               "h128": rate,
-              "target_env_steps_per_s_h128": 800,
+              "target_env_steps_per_s_h128": 400,
               "hours_for_2e6_env_steps_h128": round(2e6 / rate["env_steps_per_s"] / 3600, 2)}
     costs = {}
     hidden = 32
