@@ -25,8 +25,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 # Modules a command's process never uses but a dependency would load anyway: numba imports scipy only to check
-# its version, and in a robot process (one per robot) that is ~12 MB of resident memory each for nothing.
-NOT_LOADED: dict[str, tuple[str, ...]] = {"robot": ("scipy",)}
+# its version and cffi (with pycparser) for a feature robots do not use; in a robot process (one per robot)
+# that is ~14 MB of resident memory each for nothing.
+NOT_LOADED: dict[str, tuple[str, ...]] = {"robot": ("scipy", "cffi")}
 
 
 def usage() -> str:

@@ -35,8 +35,8 @@ class ReceivePath:
 
     def sent(self, sender: int, receivers, n_bytes: int) -> None:
         """One message of n_bytes from `sender` to each of `receivers` (one id or an array of distinct ids)."""
-        self.ledger.sent[sender, receivers] += 1
-        self.ledger.bytes_sent[sender, receivers] += n_bytes
+        self.ledger.sent[sender][receivers] += 1  # the sender's row first: one fancy index, not two
+        self.ledger.bytes_sent[sender][receivers] += n_bytes
 
     def arrive(self, sender: int, receiver: int, payload: bytes,
                decoded: RobotMessage | Rejected | None = None) -> RobotMessage | None:
