@@ -113,8 +113,10 @@ def test_a_killed_run_leaves_readable_records(tmp_path, sig, status):
 def test_a_robot_process_loads_the_compiled_core_but_not_scipy():
     """numba imports scipy only for a version check (and cffi for a feature robots do not use); one robot process
     per robot cannot spare their ~14 MB."""
-    probe = ("import sys\nfrom zenfleet import cli\ntry:\n    cli.main(['robot', '--help'])\nexcept SystemExit:\n"
-             "    pass\nprint('numba' in sys.modules,\n      all(sys.modules.get(m, 'absent') is None for m in ('scipy', 'cffi')))")
+    probe = "\n".join([
+        "import sys", "from zenfleet import cli", "try:", "    cli.main(['robot', '--help'])", "except SystemExit:",
+        "    pass", "blocked = all(sys.modules.get(m, 'absent') is None for m in ('scipy', 'cffi'))",
+        "print('numba' in sys.modules, blocked)"])
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == "True True"
