@@ -429,12 +429,14 @@ def _field(d: dict, key: str, kind: type):
     return value
 
 
+# Exact type checks: msgpack yields plain ints and floats (and bools, which are not numbers here), never
+# subclasses, and `type(v) is int` costs a third of the isinstance pair.
 def _is_int(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
+    return type(v) is int
 
 
 def _is_num(v) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool)
+    return type(v) in _NUMBERS
 
 
 def _int(d: dict, key: str, lo: int, hi: int) -> int:
@@ -457,13 +459,16 @@ def _float(d: dict, key: str) -> float:
 
 def _floats(d: dict, key: str, n: int) -> tuple[float, ...]:
     v = d[key]
-    if not isinstance(v, list) or len(v) != n:
+    if type(v) is not list or len(v) != n:
         raise _Invalid("shape", key)
-    if not all(_is_num(x) for x in v):
-        raise _Invalid("type", key)
-    if not all(math.isfinite(x) for x in v):
-        raise _Invalid("non_finite", key)
-    return tuple(float(x) for x in v)
+    for x in v:
+        if type(x) not in _NUMBERS:
+            raise _Invalid("type", key)
+    out = tuple(float(x) for x in v)
+    for x in out:
+        if not math.isfinite(x):
+            raise _Invalid("non_finite", key)
+    return out
 
 
 def _bytes(d: dict, key: str) -> bytes:
