@@ -8,7 +8,7 @@ import json
 
 import numpy as np
 
-from tests.conftest import make_config
+from zenfleet.config import load_config
 from zenfleet.episode_record import EpisodeRecorder
 from zenfleet.grid import arena_grid
 from zenfleet.run_record import METRICS_EVERY_TICKS, TRAJECTORY_COLUMNS, RunFiles, RunRecord
@@ -79,7 +79,7 @@ def play(world, rec, ticks: int) -> None:
 
 
 def test_rows_every_tick_timeline_when_due_and_partial_metrics(tmp_path):
-    cfg = make_config("fleet.report_every_ticks=2", "viz.figures=false")
+    cfg = load_config(None, ["fleet.report_every_ticks=2", "viz.figures=false"])
     files = RunFiles(tmp_path)
     world, rec = recorder(cfg, files)
     play(world, rec, METRICS_EVERY_TICKS - 1)
@@ -95,7 +95,7 @@ def test_rows_every_tick_timeline_when_due_and_partial_metrics(tmp_path):
 
 
 def test_events_go_to_the_file_and_the_viz_with_the_poses(tmp_path):
-    cfg = make_config("viz.figures=false")
+    cfg = load_config(None, ["viz.figures=false"])
     files, viz = RunFiles(tmp_path), Viz()
     world, rec = recorder(cfg, files, viz)
     world.tick = 7
@@ -111,7 +111,7 @@ def test_events_go_to_the_file_and_the_viz_with_the_poses(tmp_path):
 
 
 def test_the_viz_gets_ticks_edges_rows_and_maps_when_due(tmp_path):
-    cfg = make_config("fleet.report_every_ticks=5", "viz.map_every_ticks=3", "viz.figures=false")
+    cfg = load_config(None, ["fleet.report_every_ticks=5", "viz.map_every_ticks=3", "viz.figures=false"])
     files, viz = RunFiles(tmp_path), Viz()
     world, rec = recorder(cfg, files, viz)
     play(world, rec, 7)
@@ -121,7 +121,7 @@ def test_the_viz_gets_ticks_edges_rows_and_maps_when_due(tmp_path):
 
 
 def test_finish_writes_the_last_row_metrics_maps_and_figures_and_closes_the_viz_once(tmp_path):
-    cfg = make_config("fleet.report_every_ticks=5")
+    cfg = load_config(None, ["fleet.report_every_ticks=5"])
     viz = Viz()
     with RunRecord("test", cfg, [], path=tmp_path / "run") as record:
         world, rec = recorder(cfg, record, viz)

@@ -13,7 +13,7 @@ import pytest
 import torch
 from torch import nn
 
-from tests.conftest import make_config
+from zenfleet.config import load_config
 from zenfleet.policy.checkpoint import FORMAT, PolicyMeta, layer_names, load_checkpoint, save_checkpoint, torch_weights
 from zenfleet.policy.network import PolicyNet, init_policy, n_parameters
 from zenfleet.policy.runtime import NumpyPolicy, sample_actions
@@ -437,7 +437,7 @@ def test_make_controller_network_from_checkpoint(tmp_path):
     net = _perturbed(16, 4)
     path = tmp_path / "p.npz"
     save_checkpoint(path, torch_weights(net), PolicyMeta(hidden=16))
-    cfg = make_config("policy.kind=network", f"policy.path={path}", "policy.sampling=greedy")
+    cfg = load_config(None, ["policy.kind=network", f"policy.path={path}", "policy.sampling=greedy"])
     ctrl = make_controller(cfg, 3)
     assert isinstance(ctrl, NetworkController) and ctrl.greedy
     obs = np.random.default_rng(0).uniform(-1, 1, (3, OBS_DIM)).astype(np.float32)
@@ -446,7 +446,7 @@ def test_make_controller_network_from_checkpoint(tmp_path):
 
 
 def test_make_controller_network_fresh_weights_use_run_seed():
-    cfg = make_config("policy.kind=network", "policy.hidden=8", "seed=5")
+    cfg = load_config(None, ["policy.kind=network", "policy.hidden=8", "seed=5"])
     ctrl = make_controller(cfg, 2)
     assert isinstance(ctrl, NetworkController) and not ctrl.greedy
     obs = np.random.default_rng(1).uniform(-1, 1, (2, OBS_DIM)).astype(np.float32)
@@ -454,4 +454,4 @@ def test_make_controller_network_fresh_weights_use_run_seed():
 
 
 def test_make_controller_random():
-    assert isinstance(make_controller(make_config("policy.kind=random"), 2), RandomController)
+    assert isinstance(make_controller(load_config(None, ["policy.kind=random"]), 2), RandomController)

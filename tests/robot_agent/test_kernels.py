@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.conftest import make_config
+from zenfleet.config import load_config
 from zenfleet.grid import arena_grid
 from zenfleet.robot_agent.occupancy import OccupancyMaps
 
@@ -68,7 +68,7 @@ def reference_take_delta(logodds_row, sent_q_row, threshold, max_cells, l_max):
 
 @pytest.fixture
 def maps_pair():
-    cfg = make_config()
+    cfg = load_config(None)
     grid = arena_grid(cfg.world)
     return OccupancyMaps(grid, 6, cfg.mapping), OccupancyMaps(grid, 6, cfg.mapping), cfg
 

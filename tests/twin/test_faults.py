@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.conftest import make_config
+from zenfleet.config import load_config
 from zenfleet.topologies import build_topology
 from zenfleet.twin.fleet_env import FleetEnv
 
 
 def _run(*overrides: str, ticks: int = 60, seed: int = 2) -> FleetEnv:
-    env = FleetEnv(make_config("policy.kind=random", *overrides))
+    env = FleetEnv(load_config(None, ["policy.kind=random", *overrides]))
     env.reset(seed)
     rng = np.random.default_rng(seed)
     for _ in range(ticks):
@@ -62,7 +62,7 @@ def test_scheduled_kill_hang_revive_and_silence():
 
 def test_pre_run_dropout_gives_the_survivor_graph_in_both_modes():
     for mode in ("preserve", "none"):
-        env = FleetEnv(make_config("faults.dropout=0.3", f"topology.dropout_mode={mode}", "topology.name=ring"))
+        env = FleetEnv(load_config(None, ["faults.dropout=0.3", f"topology.dropout_mode={mode}", "topology.name=ring"]))
         env.reset(5)
         dead = [i for i in range(10) if not env.alive[i]]
         assert len(dead) == 3 and len(env.agents) == 7

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.conftest import make_config
+from zenfleet.config import load_config
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
 from zenfleet.twin.fleet_batch import FleetBatch
 from zenfleet.twin.fleet_env import FleetEnv
@@ -13,7 +13,7 @@ from zenfleet.twin.runner import run_episode
 
 
 def test_parallel_api_shapes():
-    env = FleetEnv(make_config())
+    env = FleetEnv(load_config(None))
     obs, infos = env.reset(seed=2)
     assert env.possible_agents == [f"robot_{i}" for i in range(10)] and env.agents == env.possible_agents
     assert set(obs) == set(env.agents) and all(o.shape == (81,) for o in obs.values()) and set(infos) == set(obs)
@@ -25,7 +25,7 @@ def test_parallel_api_shapes():
 
 
 def test_state_is_observations_then_adjacency():
-    env = FleetEnv(make_config("topology.name=ring"))
+    env = FleetEnv(load_config(None, ["topology.name=ring"]))
     env.reset(seed=0, options={"dropped": [4]})
     state = env.state()
     obs, adj = state[:810].reshape(10, 81), state[810:].reshape(10, 10)
@@ -37,7 +37,7 @@ def test_state_is_observations_then_adjacency():
 
 
 def test_dropout_mid_run_stops_a_robot_and_its_messages():
-    env = FleetEnv(make_config("topology.name=fc", "topology.dropout_mode=none"))
+    env = FleetEnv(load_config(None, ["topology.name=fc", "topology.dropout_mode=none"]))
     env.reset(seed=0)
     env.step({a: 0 for a in env.agents})
     env.drop([2])
@@ -50,7 +50,7 @@ def test_dropout_mid_run_stops_a_robot_and_its_messages():
 
 
 def _episode(seed: int, ticks: int = 80, topology: str = "mh"):
-    cfg = make_config(f"topology.name={topology}")
+    cfg = load_config(None, [f"topology.name={topology}"])
     env = FleetEnv(cfg)
     env.reset(seed)
     ctrl = make_controller(cfg, env.n)
@@ -75,7 +75,7 @@ def test_same_seed_gives_a_bit_identical_episode():
 
 
 def test_a_fleet_in_a_batch_matches_the_fleet_alone():
-    cfg = make_config("policy.kind=random")
+    cfg = load_config(None, ["policy.kind=random"])
     batch = FleetBatch(cfg, n_envs=3, n_threads=2)
     batch.reset([4, 9, 2])
     alone = FleetEnv(cfg)
@@ -101,7 +101,7 @@ def test_energy_is_charged_per_delivered_message_and_the_ledger_balances():
 
 
 def test_map_accuracy_rises_as_robots_explore():
-    cfg = make_config("policy.kind=baseline")
+    cfg = load_config(None, ["policy.kind=baseline"])
     env = FleetEnv(cfg)
     env.reset(3)
     ctrl = make_controller(cfg, env.n)
@@ -117,7 +117,7 @@ def test_map_accuracy_rises_as_robots_explore():
 
 
 def test_reward_sums_to_the_score_gained():
-    cfg = make_config("policy.kind=random")
+    cfg = load_config(None, ["policy.kind=random"])
     env = FleetEnv(cfg)
     env.reset(0)
     start = env.metrics()["score"]
@@ -131,6 +131,6 @@ def test_reward_sums_to_the_score_gained():
 @pytest.mark.slow
 def test_baseline_delivers_boxes_in_most_seeds():
     seeds = range(5)
-    delivered = [run_episode(make_config("policy.kind=baseline", f"seed={s}"))["transport"] for s in seeds]
+    delivered = [run_episode(load_config(None, ["policy.kind=baseline", f"seed={s}"]))["transport"] for s in seeds]
     print(f"baseline boxes delivered per 300 s episode, seeds 0-4: {delivered}")
     assert sum(d >= 1 for d in delivered) >= 4, delivered

@@ -8,7 +8,7 @@ import hashlib
 
 import numpy as np
 
-from tests.conftest import make_config
+from zenfleet.config import load_config
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
 from zenfleet.twin.fleet_env import FleetEnv
 
@@ -21,7 +21,7 @@ GOLDEN = {
 
 
 def _episode(ticks: int = 120) -> dict[str, str]:
-    cfg = make_config("policy.kind=baseline", "seed=3", "topology.name=mh")
+    cfg = load_config(None, ["policy.kind=baseline", "seed=3", "topology.name=mh"])
     env = FleetEnv(cfg)
     env.reset(3)
     controller = make_controller(cfg, env.n)
