@@ -74,7 +74,7 @@ def world_only(seed: int, steps: int) -> dict:
         world.step(a[None])
     wall = time.perf_counter() - t0
     return {"world_only_episode_s": wall * EPISODE_STEPS / len(actions),
-            "robot_core_ms_per_tick": profile["robot_core_s"] / profile["ticks"] * 1e3}
+            "robot_core_ms_per_tick": profile["robot_core_s"] / env.world.profile["ticks"] * 1e3}
 
 
 def batched_steps_per_s(n_envs: int, hidden: int, steps: int, n_threads: int, *extra: str) -> float:

@@ -93,12 +93,20 @@ class RobotBrains:
         self.history = np.full((n_rows, spec.HISTORY), -1, dtype=np.int64)
         self.in_degree = np.ones(n_rows) if in_degree is None else np.asarray(in_degree, dtype=float)
         self.heard_now = np.zeros(n_rows, dtype=np.int64)
-        self.odom = np.zeros((n_rows, 3))
-        self.frame: SensorFrame | None = None
         self.tick = np.zeros(n_rows, dtype=np.int64)  # each row's tick (rows of different worlds differ)
+        # Each row's last readings, what the observation and the controllers read (perceive fills them in).
+        w, k = cfg.world, len(cfg.world.goal_zones)
+        self.frame = SensorFrame(self.tick, 0.0, np.zeros((n_rows, w.lidar.n_beams)), np.zeros((n_rows, 3)),
+                                 np.zeros((n_rows, 2)), np.zeros(n_rows), np.zeros((n_rows, 2)),
+                                 np.zeros((n_rows, k), dtype=bool), np.zeros((n_rows, k)), np.zeros((n_rows, k)))
         self.obs = np.zeros((n_rows, spec.OBS_DIM), dtype=np.float32)
         self._all_rows = np.arange(n_rows)
         self._width = cell_width(self.maps.n_cells)
+
+    @property
+    def odom(self) -> np.ndarray:
+        """(R, 3) each row's odometry pose estimate (from its last readings)."""
+        return self.frame.odom_pose
 
     def reset(self, rows=slice(None)) -> None:
         """Forget everything (of `rows` only, when given: one world of a batch)."""
@@ -139,7 +147,7 @@ class RobotBrains:
             self.boxes.forget(decision.forget)
         self.history[:, 1:] = self.history[:, :-1]
         self.history[:, 0] = decision.actions
-        rows = range(len(self.ids)) if rows is None else rows
+        rows = self._all_rows if rows is None else rows
         return [self._compose(int(r), int(decision.intents[r])) for r in rows]
 
     def view(self) -> RobotView:
@@ -175,16 +183,10 @@ class RobotBrains:
             self.neighbours.heard_tick, self.neighbours.intent, self.boxes.xy, self.boxes.seen_tick, self.heard_now)
 
     def _hold(self, frame: SensorFrame, rows: np.ndarray) -> None:
-        """Keep these rows' readings (what the observation and the controllers read) and their tick and pose."""
-        if self.frame is None:
-            n = len(self.ids)
-            self.frame = SensorFrame(self.tick, 0.0, *(np.zeros((n, *np.shape(getattr(frame, k))[1:]),
-                                                                dtype=np.asarray(getattr(frame, k)).dtype)
-                                                       for k in SensorFrame.ARRAYS))
+        """Keep these rows' readings and their tick."""
         for k in SensorFrame.ARRAYS:
             getattr(self.frame, k)[rows] = getattr(frame, k)
         self.tick[rows] = frame.tick
-        self.odom[rows] = frame.odom_pose
 
     def _observe(self, rows: np.ndarray) -> None:
         f, w, g = self.frame, self.cfg.world, self.grid

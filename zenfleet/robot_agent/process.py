@@ -286,10 +286,7 @@ class RobotProcess:
             self._report(tick)
         if not self.faults.silenced(self.i, tick):
             self.bus.put(keys.comm(self.run_id, self.i), payloads[0])
-            for j in self.receivers:
-                if self.neighbour_alive.get(j):
-                    self.ledger.sent[self.i, j] += 1
-                    self.ledger.bytes_sent[self.i, j] += len(payloads[0])
+            self.path.sent(self.i, [j for j in self.receivers if self.neighbour_alive.get(j)], len(payloads[0]))
         self.last_action = encode_action(ActionCommand(self.i, tick, int(decision.actions[0])))
         self.bus.put(keys.action(self.run_id, self.i), self.last_action)
         self.timing["ticks"] += 1

@@ -66,7 +66,6 @@ class FleetBatch:
         self.link_changes = scheduled_link_changes(cfg.faults)
         self.brains = RobotBrains(cfg, np.tile(np.arange(n), n_envs), np.tile(self.topology.adjacency.sum(1), n_envs))
         self.obs = np.zeros((n_envs, n, OBS_DIM), dtype=np.float32)
-        self.frame: SensorFrame | None = None  # (B*N, ...) rows, what controllers read
         self.events: list[list[dict]] = [[] for _ in range(n_envs)]
         self.seeds = np.zeros(n_envs, dtype=np.int64)
         self.ledgers = [MessageLedger(n) for _ in range(n_envs)]
@@ -75,7 +74,7 @@ class FleetBatch:
         for b in range(n_envs):
             self._new_comm(b)
         self._terms = np.zeros((n_envs, 3))  # transport, map accuracy %, energy J: the score's terms now
-        self.profile = {"robot_core_s": 0.0, "ticks": 0}  # the robots' steps, transport included
+        self.profile = {"robot_core_s": 0.0}  # the robots' steps, transport included (per step: world.profile)
 
     def _new_comm(self, b: int) -> None:
         self.ledgers[b] = MessageLedger(self.n)
@@ -87,6 +86,11 @@ class FleetBatch:
         else:
             self.paths.append(path)
             self.transports.append(transport)
+
+    @property
+    def frame(self) -> SensorFrame:
+        """Every robot's last readings, (B*N, ...) rows: what controllers read."""
+        return self.brains.frame
 
     def rows(self, b: int) -> slice:
         return slice(b * self.n, (b + 1) * self.n)
@@ -148,7 +152,6 @@ class FleetBatch:
             inbox.extend(self.transports[b].deliver(int(self.world.tick[b]), self.alive[b]))
         self._perceive(inbox, result.sensors)  # the first half of the next step
         self.profile["robot_core_s"] += time.perf_counter() - t0
-        self.profile["ticks"] += 1
         terms = np.stack([self._current_terms(b) for b in range(self.n_envs)])
         w = self.cfg.score
         parts = (terms - self._terms) * np.array([w.w_trans, w.w_map, -w.w_energy])
@@ -166,7 +169,6 @@ class FleetBatch:
                            *(getattr(frame, k)[idx].reshape(len(rows), *getattr(frame, k).shape[2:])
                              for k in SensorFrame.ARRAYS))
         self.obs = self.brains.perceive(inbox, flat, rows).reshape(self.n_envs, self.n, OBS_DIM)
-        self.frame = self.brains.frame
 
     def _robot_faults_at(self, b: int, tick: int) -> None:
         """Fleet b's tick boundary: scheduled link changes recorded as they take effect, then the robot faults
