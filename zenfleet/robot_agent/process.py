@@ -268,7 +268,7 @@ class RobotProcess:
         if tick == 0:
             self._wait_for_neighbour_tokens()
         if tick > 0 and lockstep:
-            self._wait_for_neighbours(tick)
+            self._wait_for_neighbours(tick, bundle.final)
         self.timing["wait_s"] += time.perf_counter() - t0
         inbox, lost = self._due(tick if lockstep else time.monotonic(), tick)
         frame = SensorFrame(tick, bundle.time_s, bundle.lidar_m[None], bundle.odom_pose[None],
@@ -318,9 +318,11 @@ class RobotProcess:
             self.viz.map(self.brains.maps.classes(0), self.brains.grid.shape)
             self.viz.flush()
 
-    def _expected(self, tick: int) -> list[tuple[int, int]]:
+    def _expected(self, tick: int, final: bool = False) -> list[tuple[int, int]]:
         """(message tick, sender) due at `tick`: from in-neighbours the world heard from at that message tick
-        (so they sent it) and that were not silenced, whose delay brings it to this tick."""
+        (so they sent it) and that were not silenced, whose delay brings it to this tick. At the final tick also
+        those a delay holds beyond it: the report counts them lost in flight, as the twin does, so they must
+        have arrived by then (else they would be sent and never accounted for)."""
         longest = self.faults.timeline.longest_delay
         out = []
         # A respawned robot subscribed at its first tick: what neighbours sent before then never reached it.
@@ -328,8 +330,10 @@ class RobotProcess:
             for j in self.senders:
                 if self.routed is not None and j not in self.routed:
                     continue
-                if (j in self.acted.get(t, ()) and not self.faults.silenced(j, t)
-                        and self.faults.due_tick(j, self.i, t) == tick):
+                if j not in self.acted.get(t, ()) or self.faults.silenced(j, t):
+                    continue
+                due = self.faults.due_tick(j, self.i, t)
+                if due == tick or final and due > tick:
                     out.append((t, j))
         return out
 
@@ -341,9 +345,9 @@ class RobotProcess:
         while not all(self.neighbour_alive.values()) and time.monotonic() < deadline:
             self._pump(0.01)
 
-    def _wait_for_neighbours(self, tick: int) -> None:
+    def _wait_for_neighbours(self, tick: int, final: bool = False) -> None:
         deadline = time.monotonic() + self.cfg.fleet.message_timeout_s
-        expected = self._expected(tick)
+        expected = self._expected(tick, final)
         while True:
             missing = [key for key in expected if key not in self.buffer]
             if not missing:
