@@ -16,8 +16,12 @@ from zenfleet.config.schema import MappingConfig, ScoreConfig
 
 def map_accuracy(classes: np.ndarray, ground_truth: np.ndarray) -> np.ndarray:
     """(R,) accuracy in [0, 1] of class maps (R, cells) of +1 occupied / -1 free / 0 unknown."""
-    truth = np.where(np.asarray(ground_truth, dtype=bool).reshape(-1), 1, -1).astype(np.int8)
-    return np.count_nonzero(classes == truth, axis=-1) / truth.size
+    occupied = np.ascontiguousarray(ground_truth, dtype=bool).reshape(-1)
+    truth = occupied.view(np.int8) * np.int8(2) - np.int8(1)  # +1 occupied, -1 free
+    agree = np.atleast_2d(classes) == truth
+    # row by row: count_nonzero of a whole array is several times faster than with axis=
+    counts = np.array([np.count_nonzero(row) for row in agree], dtype=np.int64)
+    return counts.reshape(np.shape(classes)[:-1]) / truth.size
 
 
 def union_classes(logodds: np.ndarray, cfg: MappingConfig) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import re
 from typing import NamedTuple
 
@@ -16,6 +17,7 @@ def check_run_id(run: str) -> str:
     return run
 
 
+@functools.lru_cache(maxsize=64)  # every key built or parsed starts here: check a run id once, not per message
 def run_root(run: str) -> str:
     return f"{PREFIX}/{check_run_id(run)}"
 

@@ -27,12 +27,13 @@ class LocalTransport:
 
     def __init__(self, path: ReceivePath, adjacency: np.ndarray, due: DueFn = next_tick):
         self.path = path
-        self.adjacency = np.asarray(adjacency, dtype=bool)
+        self.set_adjacency(adjacency)
         self.due = due
         self._pending: list[tuple[int, int, int, int, bytes, RobotMessage | Rejected]] = []
 
     def set_adjacency(self, adjacency: np.ndarray) -> None:
-        self.adjacency = np.asarray(adjacency, dtype=bool)
+        self.adjacency = np.array(adjacency, dtype=bool)  # a copy: the receiver lists below must stay its own
+        self._receivers = [np.flatnonzero(column).tolist() for column in self.adjacency.T]
 
     def publish(self, sender: int, payload: bytes, alive: np.ndarray) -> None:
         """`sender` puts `payload` on its key: every live robot that hears it will get it (a dead robot
@@ -41,9 +42,9 @@ class LocalTransport:
             return
         decoded = decode_robot_message(payload, sender, self.path.limits)
         tick = decoded.tick if isinstance(decoded, RobotMessage) else -1
-        receivers = np.flatnonzero(self.adjacency[:, sender] & alive)
+        receivers = [i for i in self._receivers[sender] if alive[i]]
         self.path.sent(sender, receivers, len(payload))
-        for receiver in receivers.tolist():
+        for receiver in receivers:
             due = self.due(sender, receiver, tick) if tick >= 0 else 0
             self._pending.append((due, tick, sender, receiver, payload, decoded))
 

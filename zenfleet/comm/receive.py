@@ -34,7 +34,7 @@ class ReceivePath:
         self.rejected: list[Counter] = [Counter() for _ in range(ledger.n)]
 
     def sent(self, sender: int, receivers, n_bytes: int) -> None:
-        """One message of n_bytes from `sender` to each of `receivers` (one id or an array of distinct ids)."""
+        """One message of n_bytes from `sender` to each of `receivers` (one id, or a list or array of distinct ids)."""
         self.ledger.sent[sender][receivers] += 1  # the sender's row first: one fancy index, not two
         self.ledger.bytes_sent[sender][receivers] += n_bytes
 

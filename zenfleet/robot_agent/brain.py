@@ -162,18 +162,29 @@ class RobotBrains:
     # --- its parts -------------------------------------------------------------------------------------
 
     def _hear(self, rows: np.ndarray, inbox: Sequence[Sequence[RobotMessage]]) -> None:
-        """Every message of inbox[k] heard by row rows[k], in order: flattened into arrays, one kernel call."""
+        """Every message of inbox[k] heard by row rows[k], in order: flattened into arrays, one kernel call. A
+        message several rows hear (the twin hands one decoded message to all its receivers) is flattened once."""
         if len(rows) != len(inbox):
             raise ValueError(f"{len(inbox)} inboxes for {len(rows)} rows")
-        heard = [(r, m) for r, messages in zip(rows.tolist(), inbox, strict=True) for m in messages]
-        if not heard:
+        heard_rows: list[int] = []
+        which: list[int] = []  # per delivery: its message's index in msgs
+        msgs: list[RobotMessage] = []
+        index: dict[int, int] = {}  # id() of a message -> its index (msgs keeps each alive meanwhile)
+        for r, messages in zip(rows.tolist(), inbox, strict=True):
+            for m in messages:
+                k = index.get(id(m))
+                if k is None:
+                    k = index[id(m)] = len(msgs)
+                    msgs.append(m)
+                heard_rows.append(r)
+                which.append(k)
+        if not msgs:
             return
-        msgs = [m for _, m in heard]
         # flat lists first: numpy builds an array from a flat list of numbers far faster than from tuples
         box = np.array([v for m in msgs for b in m.boxes for v in b], dtype=np.float64).reshape(-1, 4)
         kernels.hear_messages(
-            np.array([r for r, _ in heard], dtype=np.int64), np.array([m.sender for m in msgs], dtype=np.int64),
-            np.array([m.tick for m in msgs], dtype=np.int64),
+            np.array(heard_rows, dtype=np.int64), np.array(which, dtype=np.int64),
+            np.array([m.sender for m in msgs], dtype=np.int64), np.array([m.tick for m in msgs], dtype=np.int64),
             np.array([v for m in msgs for v in m.pose], dtype=np.float64).reshape(-1, 3),
             np.array([m.intent for m in msgs], dtype=np.int64), _starts([len(m.cells) for m in msgs]),
             np.concatenate([m.cells for m in msgs]).astype(np.uint32, copy=False),

@@ -17,20 +17,22 @@ Q_MAX = 127  # quantised log-odds on the wire: int8 in [-127, 127] for [-l_max, 
 
 
 @njit(cache=True, nogil=True)
-def integrate_scans(logodds, rows, poses, ranges_m, max_range_m, pat_x, pat_y, pat_start, pat_prefix, cell_m, x0_m,
-                    y0_m, nx, ny, l_free, l_occ, l_max, delta, cells):
+def integrate_scans(logodds, rows, poses, ranges_m, max_range_m, pat_x, pat_y, pat_start, pat_prefix, beam_cos,
+                    beam_sin, cell_m, x0_m, y0_m, nx, ny, l_free, l_occ, l_max, delta, cells):
     """Add one scan to each map row rows[i] (logodds (R, cells) float32) from poses[i] (x, y, yaw) and ranges_m[i].
 
     Free space from a fixed ray pattern (cell units, robot frame: beam b's samples pat_x/y[pat_start[b]:...] by
     ring; pat_prefix[b, c] of them lie on rings < c) out to half a cell short of each return; the cell a quarter
-    cell beyond each return is occupied instead. Each cell changes at most once per scan (occupied wins).
-    `delta` (cells + 1,) float32 zeros and `cells` (samples per beam,) int64 are scratch space."""
+    cell beyond each return is occupied instead (beam b's direction in the robot frame: beam_cos/sin[b]). Each
+    cell changes at most once per scan (occupied wins).
+    `delta` (cells + 1,) float32 zeros and `cells` (samples per beam,) int32 are scratch space."""
     n_scans, n_beams = ranges_m.shape
     n_cells = logodds.shape[1]
     n_rings = pat_prefix.shape[1] - 1
     inv = 1.0 / cell_m
-    dtheta = 2 * np.pi / n_beams
     f_free, f_occ, f_max = np.float32(l_free), np.float32(l_occ), np.float32(l_max)
+    # int32 cell arithmetic and float32 bounds: twice the lanes of int64 in the vectorised loop
+    fnx, fny, nx32, off_map = np.float32(nx), np.float32(ny), np.int32(nx), np.int32(n_cells)
     for i in range(n_scans):
         x, y, yaw = poses[i, 0], poses[i, 1], poses[i, 2]
         r = rows[i]
@@ -48,19 +50,19 @@ def integrate_scans(logodds, rows, poses, ranges_m, max_range_m, pat_x, pat_y, p
                 px, py = pat_x[first + k], pat_y[first + k]
                 u = ox + c * px - s * py
                 v = oy + s * px + c * py
-                inside = (u >= 0) & (v >= 0) & (u < nx) & (v < ny)
-                cells[k] = np.int64(v) * nx + np.int64(u) if inside else n_cells
+                inside = (u >= 0) & (v >= 0) & (u < fnx) & (v < fny)
+                cells[k] = np.int32(v) * nx32 + np.int32(u) if inside else off_map
             for k in range(n):
                 delta[cells[k]] = f_free
         reach_extra = cell_m / 4
+        cy, sy = math.cos(yaw), math.sin(yaw)  # each beam's direction is the heading's turned by the beam's own
         for b in range(n_beams):
             rng = ranges_m[i, b]
             if not rng < max_range_m:
                 continue
-            angle = yaw + b * dtheta
             reach = rng + reach_extra
-            col = math.floor((x + reach * math.cos(angle) - x0_m) / cell_m)
-            row = math.floor((y + reach * math.sin(angle) - y0_m) / cell_m)
+            col = math.floor((x + reach * (cy * beam_cos[b] - sy * beam_sin[b]) - x0_m) / cell_m)
+            row = math.floor((y + reach * (sy * beam_cos[b] + cy * beam_sin[b]) - y0_m) / cell_m)
             if 0 <= col < nx and 0 <= row < ny:
                 delta[row * nx + col] = f_occ
         row_map = logodds[r]
@@ -89,21 +91,22 @@ def merge_cells(logodds_row, cells, values_q, l_max):
 
 
 @njit(cache=True, nogil=True)
-def hear_messages(rows, senders, ticks, poses, intents, cell_start, cells, values, box_start, box_ids, box_x, box_y,
-                  box_age, logodds, l_max, nb_pose, nb_heard_tick, nb_intent, box_xy, box_seen_tick, heard_now):
-    """Messages k = 0.. in order, message k heard by robot row rows[k]: its map cells merged (merge_cells), the
-    sender's pose, tick and intent kept if not older than what the row has, each box sighting adopted where it
-    is newer than the row's belief, and the row's count of messages heard this tick raised. Each message's
-    cells are cells[cell_start[k]:cell_start[k + 1]], its sightings box_*[box_start[k]:box_start[k + 1]]."""
+def hear_messages(rows, which, senders, ticks, poses, intents, cell_start, cells, values, box_start, box_ids, box_x,
+                  box_y, box_age, logodds, l_max, nb_pose, nb_heard_tick, nb_intent, box_xy, box_seen_tick, heard_now):
+    """Deliveries k = 0.. in order, delivery k: robot row rows[k] hears message m = which[k]: its map cells merged
+    (merge_cells), the sender's pose, tick and intent kept if not older than what the row has, each box sighting
+    adopted where it is newer than the row's belief, and the row's count of messages heard this tick raised.
+    Message m's cells are cells[cell_start[m]:cell_start[m + 1]], its sightings box_*[box_start[m]:...]."""
     for k in range(len(rows)):
-        r, j, t = rows[k], senders[k], ticks[k]
-        merge_cells(logodds[r], cells[cell_start[k]:cell_start[k + 1]], values[cell_start[k]:cell_start[k + 1]],
+        r, m = rows[k], which[k]
+        j, t = senders[m], ticks[m]
+        merge_cells(logodds[r], cells[cell_start[m]:cell_start[m + 1]], values[cell_start[m]:cell_start[m + 1]],
                     l_max)
         if t >= nb_heard_tick[r, j]:
-            nb_pose[r, j, 0], nb_pose[r, j, 1], nb_pose[r, j, 2] = poses[k, 0], poses[k, 1], poses[k, 2]
+            nb_pose[r, j, 0], nb_pose[r, j, 1], nb_pose[r, j, 2] = poses[m, 0], poses[m, 1], poses[m, 2]
             nb_heard_tick[r, j] = t
-            nb_intent[r, j] = intents[k]
-        for b in range(box_start[k], box_start[k + 1]):
+            nb_intent[r, j] = intents[m]
+        for b in range(box_start[m], box_start[m + 1]):
             box = box_ids[b]
             when = t - box_age[b]
             if when > box_seen_tick[r, box]:
@@ -116,14 +119,18 @@ def hear_messages(rows, senders, ticks, poses, intents, cell_start, cells, value
 def take_delta(logodds_row, sent_q_row, threshold, max_cells, l_max, q, change, cells_out, values_out):
     """Cells whose quantised value moved by at least `threshold` since last sent, the largest changes first (ties:
     lower index) and at most `max_cells`, written in index order into cells_out / values_out and marked sent.
-    Returns how many. q (cells,) int16 and change (cells,) int16 are scratch space."""
+    Returns how many. q (cells,) int8 and change (cells,) uint8 are scratch space (|q| <= Q_MAX, so a change
+    fits a byte: narrow scratch keeps the pass in cache)."""
     to_q = np.float32(Q_MAX / l_max)
     n_cells = len(logodds_row)
     n_candidates = 0
+    th = np.int32(threshold)
     for cell in range(n_cells):  # branch-free: vectorised
-        q[cell] = np.int16(np.rint(logodds_row[cell] * to_q))
-        change[cell] = abs(q[cell] - np.int16(sent_q_row[cell]))
-        n_candidates += change[cell] >= threshold
+        v = np.int32(np.rint(logodds_row[cell] * to_q))
+        d = abs(v - np.int32(sent_q_row[cell]))
+        q[cell] = v
+        change[cell] = d
+        n_candidates += np.int32(d >= th)
     # The cut: every change above `cut` goes, and the first `at_cut` (by index) of those equal to it.
     cut, at_cut = threshold, n_candidates
     if n_candidates > max_cells:

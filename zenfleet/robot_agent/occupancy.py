@@ -25,9 +25,11 @@ class OccupancyMaps:
         self._patterns: dict[tuple[int, float], _RayPattern] = {}
         # the kernels' scratch space and a delta's output buffers
         self._delta = np.zeros(self.n_cells + 1, dtype=np.float32)
-        self._samples = np.zeros(0, dtype=np.int64)
-        self._q = np.zeros(self.n_cells, dtype=np.int16)
-        self._change = np.zeros(self.n_cells, dtype=np.int16)
+        self._samples = np.zeros(0, dtype=np.int32)
+        self._q = np.zeros(self.n_cells, dtype=np.int8)
+        self._change = np.zeros(self.n_cells, dtype=np.uint8)
+        # share_threshold in quantised steps (at least one)
+        self._share_q = max(1, int(np.ceil(cfg.share_threshold * Q_MAX / cfg.l_max)))
         self._cells = np.zeros(self.n_cells, dtype=np.uint32)
         self._values = np.zeros(self.n_cells, dtype=np.int8)
 
@@ -49,13 +51,13 @@ class OccupancyMaps:
         gets l_occ instead. Each cell changes at most once per scan."""
         pattern = self._pattern(ranges_m.shape[1], max_range_m)
         if len(self._samples) < pattern.prefix[:, -1].max():
-            self._samples = np.zeros(pattern.prefix[:, -1].max(), dtype=np.int64)
+            self._samples = np.zeros(pattern.prefix[:, -1].max(), dtype=np.int32)
         g, cfg = self.grid, self.cfg
         rows = np.arange(len(poses)) if rows is None else np.asarray(rows, dtype=np.int64)
         kernels.integrate_scans(self.logodds, rows, np.ascontiguousarray(poses, dtype=np.float64),
                                 np.ascontiguousarray(ranges_m, dtype=np.float64), float(max_range_m), pattern.x,
-                                pattern.y, pattern.start, pattern.prefix, g.cell_m, g.x0_m, g.y0_m, g.nx, g.ny,
-                                cfg.l_free, cfg.l_occ, cfg.l_max, self._delta,
+                                pattern.y, pattern.start, pattern.prefix, pattern.beam_cos, pattern.beam_sin, g.cell_m,
+                                g.x0_m, g.y0_m, g.nx, g.ny, cfg.l_free, cfg.l_occ, cfg.l_max, self._delta,
                                 self._samples)
 
     def _pattern(self, n_beams: int, max_range_m: float) -> _RayPattern:
@@ -84,8 +86,7 @@ class OccupancyMaps:
         """The cells worth telling neighbours: those whose value moved by at least share_threshold since this
         robot last sent them (from its own scans or adopted from others), largest change first (ties: lower
         index), at most `max_cells`, in index order. They count as sent; the rest wait for later messages."""
-        threshold = max(1, int(np.ceil(self.cfg.share_threshold * Q_MAX / self.cfg.l_max)))
-        n = kernels.take_delta(self.logodds[row], self.sent_q[row], threshold, max_cells, self.cfg.l_max,
+        n = kernels.take_delta(self.logodds[row], self.sent_q[row], self._share_q, max_cells, self.cfg.l_max,
                                self._q, self._change, self._cells, self._values)
         return self._cells[:n].copy(), self._values[:n].copy()
 
@@ -118,6 +119,8 @@ class _RayPattern:
         self.x = (r * np.cos(theta)).astype(np.float32)
         self.y = (r * np.sin(theta)).astype(np.float32)
         self.start = np.searchsorted(beam, np.arange(n_beams))
+        angles = np.arange(n_beams) * (2 * np.pi / n_beams)
+        self.beam_cos, self.beam_sin = np.cos(angles), np.sin(angles)
         self.prefix = np.zeros((n_beams, self.n_rings + 1), dtype=np.int64)
         for b in range(n_beams):
             own = ring[beam == b]
