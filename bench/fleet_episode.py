@@ -26,7 +26,7 @@ KEYS = ("machine", "ticks", "fleet_episode_s", "fleet_ticks_per_s", "fleet_launc
         "inprocess_episode_s", "ratio", "same_trajectory_as_twin", "fleet_tls_episode_s", "tls_over_tcp_ratio",
         "tls_startup_s", "same_trajectory_tls_as_tcp", "robot_rss_mb_max", "robot_peak_rss_mb_max", "robot_cpu_s_mean",
         "world_cpu_s", "router_cpu_s", "world_ms_per_tick", "realtime_seconds", "realtime_missed_deadlines",
-        "realtime_wall_s", "targets", "robot_pss_mb_max", "fleet_pss_mb_total", "cpu_ms_per_tick")
+        "realtime_wall_s", "targets", "robot_pss_mb_max", "fleet_pss_mb_total", "cpu_ms_per_tick", "forkserver_cpu_s")
 # --quick: 20-tick episodes, in seconds (bench/smoke.py runs it); startup then dominates the wall times.
 QUICK = {"seconds": 4.0, "realtime_seconds": 2.0}
 
@@ -67,6 +67,8 @@ def main() -> int:
         res = resources(tmp / "fleet")
         same = (tmp / "fleet" / "trajectory.csv").read_bytes() == (tmp / "twin" / "trajectory.csv").read_bytes()
     robots = [r for name, r in res.items() if name.startswith("robot_")]
+    # Robots forked from the fork server did their imports and kernel loading there, once: its CPU is theirs.
+    robot_cpu_s = cpu(robots) + cpu([res["forkserver"]] if "forkserver" in res else [])
     ticks = fleet["tick"]
     result = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cpus",
@@ -84,7 +86,8 @@ def main() -> int:
         "same_trajectory_tls_as_tcp": same_tls,
         "robot_rss_mb_max": max(r["rss_mb"] for r in robots),
         "robot_peak_rss_mb_max": max(r["peak_rss_mb"] for r in robots),
-        "robot_cpu_s_mean": round(cpu(robots) / len(robots), 3),
+        "robot_cpu_s_mean": round(robot_cpu_s / len(robots), 3),
+        "forkserver_cpu_s": round(cpu([res["forkserver"]]), 3) if "forkserver" in res else None,
         "world_cpu_s": round(cpu([res["world"]]), 3),
         "router_cpu_s": round(cpu([res["router"]]), 3),
         "world_ms_per_tick": fleet["world_ms_per_tick"],
@@ -93,8 +96,9 @@ def main() -> int:
         "realtime_wall_s": realtime["wall_time_s"],
         "robot_pss_mb_max": max(r.get("pss_mb", float("nan")) for r in robots),
         "fleet_pss_mb_total": round(sum(r.get("pss_mb", 0.0) for r in res.values()), 1),
-        # process CPU (startup included) over the episode's ticks: each robot's mean, the world's, the router's
-        "cpu_ms_per_tick": {"robot": round(cpu(robots) / len(robots) / ticks * 1e3, 3),
+        # process CPU (startup included) over the episode's ticks: each robot's mean (its share of the fork
+        # server's included), the world's, the router's
+        "cpu_ms_per_tick": {"robot": round(robot_cpu_s / len(robots) / ticks * 1e3, 3),
                             "world": round(cpu([res["world"]]) / ticks * 1e3, 3),
                             "router": round(cpu([res["router"]]) / ticks * 1e3, 3)},
         "targets": {"fleet_episode_s": 16.0, "startup_s": 3.0, "robot_rss_mb_max": 160.0, "ratio": 2.0,

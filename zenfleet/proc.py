@@ -15,7 +15,8 @@ PR_SET_NAME = 15
 
 def name_process(name: str) -> None:
     """Set the kernel's name of this process (what `ps -e`, `top` and `pkill` see; 15 bytes), Linux only.
-    The command line keeps its `--id N` too, for `ps -f`."""
+    The command line keeps its `--id N` too, for `ps -f` (a robot forked by the launcher's fork server writes
+    its own over the server's: zenfleet.fleet.forkserver)."""
     if not sys.platform.startswith("linux"):
         return
     try:

@@ -96,6 +96,6 @@ def test_a_fleet_of_20_robot_processes_runs_to_completion(tmp_path):
                           capture_output=True, text=True, cwd=REPO, timeout=900)
     assert done.returncode == 0, done.stderr
     result = json.loads(done.stdout)
-    (run,) = result["runs"]
-    assert run["status"] == "completed" and run["processes"] == 22 and run["ticks"] == 10 and run["ledger_ok"]
+    (run,) = result["runs"]  # processes: the router, the world, the robots' fork server and 20 robots
+    assert run["status"] == "completed" and run["processes"] == 23 and run["ticks"] == 10 and run["ledger_ok"]
     assert result["tick_ms"]["ring"]["20"] > 0 and result["rss_mb"]["ring"]["20"] > 20 * 30

@@ -11,6 +11,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from zenfleet.fleet.forkserver import ForkedProcess, ForkServer, can_fork
 from zenfleet.proc import SUPERVISOR_ENV
 
 CHILD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
@@ -19,7 +20,7 @@ CHILD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREA
 @dataclass
 class Child:
     name: str
-    proc: subprocess.Popen
+    proc: subprocess.Popen | ForkedProcess
     log_path: Path
     ready: bool = False
     lines: list[str] = field(default_factory=list)
@@ -36,6 +37,8 @@ class Children:
 
     def __init__(self, log_dir: Path):
         self.log_dir = Path(log_dir)
+        self.forkserver: ForkServer | None = None  # set once it is ready: robots are forked from it
+        self._starting: ForkServer | None = None
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.children: dict[str, Child] = {}
         self.selector = selectors.DefaultSelector()
@@ -51,11 +54,12 @@ class Children:
                 pass
         log_path = self.log_dir / f"{name}.log"
         log = open(log_path, "ab")  # noqa: SIM115  # the child owns it from here
-        # SUPERVISOR_ENV: the child ties its life to this process (zenfleet.proc.die_with_supervisor), so that
-        # no child outlives a launcher killed by any signal.
-        env = os.environ | CHILD_ENV | {SUPERVISOR_ENV: str(os.getpid())}
-        proc = subprocess.Popen([sys.executable, "-m", "zenfleet", *args], stdout=subprocess.PIPE, stderr=log,
-                                stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+        proc = None
+        if self.forkserver is not None and args[0] == "robot":
+            proc = self._fork(name, args, log)
+        if proc is None:
+            proc = subprocess.Popen([sys.executable, "-m", "zenfleet", *args], stdout=subprocess.PIPE, stderr=log,
+                                    stdin=subprocess.DEVNULL, env=self.env(), start_new_session=True)
         log.close()
         os.set_blocking(proc.stdout.fileno(), False)
         child = Child(name, proc, log_path)
@@ -63,6 +67,60 @@ class Children:
         self.selector.register(proc.stdout, selectors.EVENT_READ, child)
         self._partial[name] = ""
         return child
+
+    @staticmethod
+    def env() -> dict:
+        # SUPERVISOR_ENV: the child ties its life to this process (zenfleet.proc.die_with_supervisor), so that
+        # no child outlives a launcher killed by any signal.
+        return os.environ | CHILD_ENV | {SUPERVISOR_ENV: str(os.getpid())}
+
+    def start_forkserver(self) -> None:
+        """Start the robots' fork server; it loads the robot stack (compiling the kernels into numba's cache the
+        first time) while the caller starts other things, and serves once `await_forkserver` saw it ready."""
+        if not can_fork():
+            return
+        try:
+            self._starting = ForkServer.start(self.env(), self.log_dir / "forkserver.log")
+        except OSError as exc:
+            print(f"zenfleet run: no fork server ({exc}); robots start as plain processes", file=sys.stderr)
+
+    @property
+    def forkserver_pid(self) -> int | None:
+        server = self.forkserver or self._starting
+        return None if server is None else server.proc.pid
+
+    def await_forkserver(self, timeout_s: float) -> None:
+        """Until the fork server is ready; if it failed, robots start as plain processes (and say so)."""
+        server, self._starting = self._starting, None
+        if server is None:
+            return
+        if server.wait_ready(timeout_s):
+            self.forkserver = server
+        else:
+            print(f"zenfleet run: the fork server did not start (see {self.log_dir / 'forkserver.log'}); robots "
+                  f"start as plain processes", file=sys.stderr)
+
+    def stop_forkserver(self) -> None:
+        """Stop the fork server (robots it forked live on)."""
+        for server in (self.forkserver, self._starting):
+            if server is not None:
+                server.close()
+        self.forkserver = self._starting = None
+
+    def _fork(self, name: str, args: list[str], log) -> ForkedProcess | None:
+        """`args` forked from the fork server, or None if it is gone (then the caller spawns it plainly)."""
+        read_end, write_end = os.pipe()
+        try:
+            pid = self.forkserver.spawn(args, write_end, log.fileno())
+        except OSError as exc:
+            os.close(read_end)
+            print(f"zenfleet run: the fork server failed ({exc}); {name} and later robots start as plain "
+                  f"processes", file=sys.stderr)
+            self.stop_forkserver()
+            return None
+        finally:
+            os.close(write_end)
+        return ForkedProcess(pid, os.fdopen(read_end, "rb"))
 
     def poll_lines(self, timeout_s: float) -> list[tuple[Child, str]]:
         """Lines the children printed within timeout_s."""
@@ -140,7 +198,7 @@ class Children:
                 c.proc.stdout.close()
 
 
-def _signal_group(proc: subprocess.Popen, sig: int) -> None:
+def _signal_group(proc: subprocess.Popen | ForkedProcess, sig: int) -> None:
     try:
         os.killpg(proc.pid, sig)
     except (ProcessLookupError, PermissionError):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -23,19 +22,6 @@ from zenfleet.sim import print_summary
 from zenfleet.viz.session import ViewerUnavailable, VizPlan
 
 ROUTER_RESTART_LIMIT = 3  # per run: a router that keeps dying is a failed run
-
-
-def _wait_for_kernels(kernels: subprocess.Popen, timeout_s: float) -> None:
-    """Until the kernel warm-up is done. If it failed, say so: each robot then loads or compiles them itself."""
-    try:
-        _, err = kernels.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        kernels.kill()
-        _, err = kernels.communicate()
-    if kernels.returncode != 0:
-        tail = (err or b"").decode(errors="replace").strip().splitlines()[-1:] or ["no message"]
-        print(f"zenfleet run: warming the robots' kernels failed ({tail[0]}); robots compile their own",
-              file=sys.stderr)
 
 
 def local_endpoint(endpoint: str) -> str:
@@ -62,7 +48,6 @@ class FleetSupervisor:
         self.progress: dict = {}
         self.robot_args: dict[str, list[str]] = {}
         self.operator: Bus | None = None
-        self.kernels: subprocess.Popen | None = None  # the robots' kernel warm-up (python -m zenfleet.robot_agent)
         self.interrupted = False
         self.world_ended = False  # the world's ENDED line: its last tick is done
         self.router_args: list[str] = []
@@ -111,10 +96,11 @@ class FleetSupervisor:
         try:
             files = self._zenoh_files()
             config_path = str(self.run_dir / "config.toml")
-            # The robots' compiled kernels, loaded (or compiled into numba's cache, the first time) once here
-            # while the router and the world start: ten robots must not all compile them at once.
-            self.kernels = subprocess.Popen([sys.executable, "-m", "zenfleet.robot_agent"],
-                                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            # The robots' stack and compiled kernels, loaded (or compiled into numba's cache, the first time)
+            # once, while the router and the world start: robots are forked from it.
+            self.children.start_forkserver()
+            if self.children.forkserver_pid is not None:
+                self.pids.append({"process": "forkserver", "pid": self.children.forkserver_pid})
             self.router_args = ["router", "--config", str(files["router"])]
             self._spawn("router", self.router_args)
             self.children.wait_ready(["router"], cfg.fleet.startup_timeout_s)
@@ -125,7 +111,7 @@ class FleetSupervisor:
             operator = read_credentials(files["operator"])
             self.operator = Bus(client_config_for(operator))
             self.operator.subscribe(keys.world(self.record.run_id, "process"))
-            _wait_for_kernels(self.kernels, cfg.fleet.startup_timeout_s)
+            self.children.await_forkserver(cfg.fleet.startup_timeout_s)
             dropped = set(dropped_robots(cfg.seed, n, cfg.faults.dropout))
             for i in range(n):
                 name = robot_subject(i)
@@ -295,9 +281,7 @@ class FleetSupervisor:
 
     def _teardown(self) -> None:
         """The world first (it writes what it has), then robots and the router."""
-        if self.kernels is not None and self.kernels.poll() is None:  # a run that failed while they warmed
-            self.kernels.kill()
-            self.kernels.wait()
+        self.children.stop_forkserver()  # robots it forked live on until stopped below
         kids = self.children.children
         for name in sorted(self.stopped):  # a stopped process cannot act on SIGTERM
             self.children.signal(name, signal.SIGCONT)

@@ -41,14 +41,17 @@ def run_fleet(n: int, topology: str, seconds: float, out: Path, extra: tuple[str
     m = json.loads(done.stdout)
     res = resources(out)
     robots = [r for name, r in res.items() if name.startswith("robot_")]
+    # the fork server loaded what every robot imports, once: its CPU is the robots' too
+    robot_cpu_s = sum(r["cpu_user_s"] + r["cpu_system_s"] for r in [*robots, *([res["forkserver"]]
+                                                                                if "forkserver" in res else [])])
     return {"n": n, "topology": topology, "ticks": m["tick"], "status": json.loads(
                 (out / "manifest.json").read_text())["status"],
             "tick_ms": round(m["wall_time_s"] / max(m["tick"], 1) * 1000, 2),
             "startup_s": m.get("startup_s"),
             "rss_mb": round(sum(r["rss_mb"] for r in res.values()), 1),
             "robot_rss_mb_max": max((r["rss_mb"] for r in robots), default=math.nan),
-            "robot_cpu_ms_per_tick": round(np.mean([r["cpu_user_s"] + r["cpu_system_s"] for r in robots])
-                                           / max(m["tick"], 1) * 1000, 3) if robots else math.nan,
+            "robot_cpu_ms_per_tick": round(robot_cpu_s / len(robots) / max(m["tick"], 1) * 1000, 3)
+                                     if robots else math.nan,
             "world_ms_per_tick": m.get("world_ms_per_tick"),
             "messages_delivered": m["messages"]["delivered"], "ledger_ok": m["ledger_ok"],
             "processes": len(res)}
