@@ -10,6 +10,7 @@ $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	$(BIN)/python -m zenfleet.robot_agent  # compile the robot core's kernels into numba's cache, once
+	$(BIN)/python -m zenfleet.world_server  # and the world's (ray casting)
 	@touch $(STAMP)
 
 demo: $(STAMP)

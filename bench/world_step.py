@@ -20,6 +20,7 @@ from zenfleet.config import load_config  # noqa: E402
 from zenfleet.robot_agent.controllers import N_UNIFORMS, robot_rng  # noqa: E402
 from zenfleet.robot_agent.wanderer import wander_actions  # noqa: E402
 from zenfleet.robot_io.actions import Action  # noqa: E402
+from zenfleet.world_server.mjcf import GROUP_SOLID  # noqa: E402
 from zenfleet.world_server.world import PHASES, World  # noqa: E402
 
 KEYS = ("machine", "ticks_n10", "world_ms_per_tick_n10", "physics_ms_per_tick_n10", "lidar_ms_per_tick_n10",
@@ -61,8 +62,9 @@ def best_of(repeats: int, fn, *args) -> dict:
 
 
 def lidar_methods(rounds: int = 8, ticks: int = 40) -> dict:
-    """LiDAR for 10 robots x 360 beams (+ 4 line-of-sight rays): the batched ray call the World uses,
-    against one mj_multiRay per robot and mj_ray per beam. Rounds alternate; the best round counts."""
+    """LiDAR for 10 robots x 360 beams (+ 4 line-of-sight rays): the kernel the World uses
+    (zenfleet.world_server.raycast), against MuJoCo's batched ray call, one mj_multiRay per robot and mj_ray per
+    beam. Rounds alternate; the best round counts."""
     cfg = load_config(None, ["world.n_robots=10"]).world
     world = World(cfg)
     world.reset(0)
@@ -72,14 +74,27 @@ def lidar_methods(rounds: int = 8, ticks: int = 40) -> dict:
     mujoco.mj_forward(m, d)
     poses = world.robot_poses()
     box_xy = world.box_poses()[:, :2]
-    groups, bodies = inner._ray_groups, inner._robot_body
+    groups = np.zeros(6, dtype=np.uint8)
+    groups[GROUP_SOLID] = 1
+    bodies = inner._robot_body
     beams = np.arange(360) * 2 * np.pi / 360
     dist = np.zeros(364)
     geom = np.zeros(364, np.int32)
     geomid = np.zeros(1, np.int32)
+    exclude = np.repeat(bodies, 364)[None]
 
-    def batched():
+    def kernel():
         inner._cast(poses[None], box_xy[None])
+
+    def batch_ray():  # what the World used before its own kernel: one batched MuJoCo ray call
+        a = beams + poses[:, 2:3]
+        to_box = box_xy[None] - poses[:, None, :2]
+        vec = np.zeros((10, 364, 3))
+        vec[:, :360, 0], vec[:, :360, 1] = np.cos(a), np.sin(a)
+        vec[:, 360:, :2] = to_box / np.linalg.norm(to_box, axis=-1, keepdims=True)
+        pnt = np.full((10, 364, 3), cfg.lidar.height_m)
+        pnt[..., :2] = poses[:, None, :2]
+        inner.batch.ray(pnt.reshape(1, -1, 3), vec.reshape(1, -1, 3), geomgroup=groups, bodyexclude=exclude)
 
     def multiray():
         for i in range(10):
@@ -97,7 +112,8 @@ def lidar_methods(rounds: int = 8, ticks: int = 40) -> dict:
             for a in beams + poses[i, 2]:
                 mujoco.mj_ray(m, d, pnt, np.array([np.cos(a), np.sin(a), 0.0]), groups, 1, int(bodies[i]), geomid)
 
-    methods = {"batch_ray_used_ms": (batched, ticks), "multiray_per_robot_ms": (multiray, ticks),
+    methods = {"kernel_used_ms": (kernel, ticks), "mujoco_batch_ray_ms": (batch_ray, ticks),
+               "multiray_per_robot_ms": (multiray, ticks),
                "mj_ray_loop_ms": (ray_loop, max(1, ticks // 10))}
     best = {name: float("inf") for name in methods}
     for _ in range(rounds):

@@ -23,6 +23,7 @@ from zenfleet.world_server import layout, sensors
 from zenfleet.world_server.delivery import DeliveryTracker, inside_zones
 from zenfleet.world_server.ground_truth import Disc, Footprint, OrientedBox, rasterize
 from zenfleet.world_server.mjcf import GROUP_SOLID, box_name, build_mjcf, robot_name
+from zenfleet.world_server.raycast import SolidGeoms
 
 PHASES = ("physics", "lidar", "sensors", "task")
 
@@ -63,13 +64,14 @@ class WorldBatch:
         act = np.array([[m.actuator(f"{robot_name(i)}_{k}").id for k in ("drive", "grip", "turn")] for i in robots])
         self._act_drive, self._act_grip, self._act_turn = act.T
         self._velocity_table = action_velocities(cfg.robot)
-        self._beams = sensors.beam_angles(cfg.lidar.n_beams)
-        self._ray_groups = np.zeros(6, dtype=np.uint8)
-        self._ray_groups[GROUP_SOLID] = 1
-        n_rays = cfg.lidar.n_beams + self.n_boxes
-        self._ray_vec = np.zeros((n_worlds, self.n_robots, n_rays, 3))
-        self._ray_origin = np.full((n_worlds, self.n_robots, n_rays, 3), cfg.lidar.height_m)
-        self._ray_exclude = np.broadcast_to(np.repeat(self._robot_body, n_rays), (n_worlds, self.n_robots * n_rays))
+        # LiDAR and the box detector's sight lines: cast by our kernel on the solid geoms, as mj_ray would
+        self._solids = SolidGeoms.from_model(m)
+        n_solid, n_rays = len(self._solids.geom_id), cfg.lidar.n_beams + self.n_boxes
+        self._geom_pos, self._geom_mat = np.empty((n_worlds, n_solid, 3)), np.empty((n_worlds, n_solid, 9))
+        self._lidar_origin = np.full((n_worlds, self.n_robots, 3), cfg.lidar.height_m)
+        self._sight_dirs = np.zeros((n_worlds, self.n_robots, self.n_boxes, 3))
+        self._ray_dist = np.empty((n_worlds, self.n_robots, n_rays))
+        self._ray_geom = np.empty((n_worlds, self.n_robots, n_rays), dtype=np.int32)
         self.grid: GridSpec = arena_grid(cfg)
         self.ground_truth_map = rasterize(static_footprints(m), self.grid)
         n_all = n_worlds * self.n_robots
@@ -224,22 +226,19 @@ class WorldBatch:
         return out
 
     def _cast(self, poses: np.ndarray, box_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Raw LiDAR distances (B*N, beams) and line of sight to each box centre (B*N, boxes), in one ray call
-        for every beam of every robot of every world (bench/world_step.py: faster than mj_multiRay per robot).
+        """Raw LiDAR distances (B*N, beams) and line of sight to each box centre (B*N, boxes), for every beam of
+        every robot of every world in one kernel call (zenfleet.world_server.raycast: what MuJoCo's ray casting
+        returns, bit for bit, ~8x faster: it casts each robot's fan against the few geoms in each beam's way).
         Each ray ignores its own robot's body; -1 means no hit."""
         nbeam = self.cfg.lidar.n_beams
-        vec = self._ray_vec
-        angles = self._beams + poses[..., 2:3]  # (B, N, beams)
-        vec[..., :nbeam, 0] = np.cos(angles)
-        vec[..., :nbeam, 1] = np.sin(angles)
+        self._lidar_origin[..., :2] = poses[..., :2]
         to_box = box_xy[:, None, :, :] - poses[:, :, None, :2]  # (B, N, boxes, 2)
-        vec[..., nbeam:, :2] = to_box / np.maximum(np.linalg.norm(to_box, axis=-1, keepdims=True), 1e-9)
-        self._ray_origin[..., :2] = poses[:, :, None, :2]
-        dist, geom = self.batch.ray(self._ray_origin.reshape(self.n_worlds, -1, 3),
-                                    vec.reshape(self.n_worlds, -1, 3), geomgroup=self._ray_groups,
-                                    bodyexclude=self._ray_exclude)
-        dist = dist.reshape(self.n_worlds * self.n_robots, -1)
-        geom = geom.reshape(self.n_worlds * self.n_robots, -1)
+        self._sight_dirs[..., :2] = to_box / np.maximum(np.linalg.norm(to_box, axis=-1, keepdims=True), 1e-9)
+        self._solids.poses(self._qpos, self._geom_pos, self._geom_mat)  # from the current qpos, as mj_ray does
+        self._solids.cast(self._geom_pos, self._geom_mat, self._lidar_origin, poses[..., 2], nbeam, self._sight_dirs,
+                          self._robot_body, self._ray_dist, self._ray_geom)
+        dist = self._ray_dist.reshape(self.n_worlds * self.n_robots, -1)
+        geom = self._ray_geom.reshape(self.n_worlds * self.n_robots, -1)
         return dist[:, :nbeam], geom[:, nbeam:] == self._box_geom[None, :]
 
     # --- ground truth ----------------------------------------------------------------------------------
