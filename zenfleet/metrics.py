@@ -14,10 +14,15 @@ import numpy as np
 from zenfleet.config.schema import MappingConfig, ScoreConfig
 
 
+def truth_classes(ground_truth: np.ndarray) -> np.ndarray:
+    """(cells,) int8 classes of the ground-truth grid: +1 occupied, -1 free (never unknown)."""
+    occupied = np.ascontiguousarray(ground_truth, dtype=bool).reshape(-1)
+    return occupied.view(np.int8) * np.int8(2) - np.int8(1)
+
+
 def map_accuracy(classes: np.ndarray, ground_truth: np.ndarray) -> np.ndarray:
     """(R,) accuracy in [0, 1] of class maps (R, cells) of +1 occupied / -1 free / 0 unknown."""
-    occupied = np.ascontiguousarray(ground_truth, dtype=bool).reshape(-1)
-    truth = occupied.view(np.int8) * np.int8(2) - np.int8(1)  # +1 occupied, -1 free
+    truth = truth_classes(ground_truth)
     agree = np.atleast_2d(classes) == truth
     # row by row: count_nonzero of a whole array is several times faster than with axis=
     counts = np.array([np.count_nonzero(row) for row in agree], dtype=np.int64)

@@ -7,6 +7,7 @@ import pytest
 
 from zenfleet.config import load_config
 from zenfleet.grid import arena_grid
+from zenfleet.metrics import map_accuracy, truth_classes
 from zenfleet.robot_agent.occupancy import OccupancyMaps
 
 Q_MAX = 127
@@ -140,3 +141,16 @@ def test_classes_match_numpy(maps_pair):
     L = fast.logodds
     assert (fast.classes() == (L > th).astype(np.int8) - (L < -th).astype(np.int8)).all()
     assert (fast.classes(0)[:3] == 0).all() and (fast.classes(2) == fast.classes()[2]).all()
+
+
+def test_agreement_counts_equal_the_map_accuracy_of_the_class_maps(maps_pair):
+    fast, _, cfg = maps_pair
+    rng = np.random.default_rng(6)
+    l_max, th = cfg.mapping.l_max, cfg.mapping.class_threshold
+    fast.logodds[:] = rng.uniform(-l_max, l_max, fast.logodds.shape).astype(np.float32)
+    fast.logodds[:, :50] = np.float32(th)  # exactly at the threshold: unknown, as classify says
+    fast.logodds[:, 50:100] = 0.0
+    truth_grid = rng.random((fast.grid.ny, fast.grid.nx)) < 0.2
+    truth = truth_classes(truth_grid)
+    expected = map_accuracy(fast.classes(), truth_grid)
+    assert (fast.agreeing(slice(None), truth) / truth.size == expected).all()

@@ -12,11 +12,12 @@ from zenfleet.config import load_config
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
 from zenfleet.twin.fleet_env import FleetEnv
 
-# Pinned 2026-12-15 with the compiled robot core (numba kernels) and the sphere contact proxy (issue 15).
+# Pinned 2026-12-15 with the compiled robot core (numba kernels), the sphere contact proxy and elliptic friction
+# cones (issue 15; the numba ray caster returns MuJoCo's rays bit for bit, so it changed nothing here).
 GOLDEN = {
-    "world": "3e2d2ecd9e13f83b0eb8b4d97f9ca1d71d63204ebd740f4239144c446d84f950",
-    "maps": "e4a7f4e466ed0b0490c7b4eaf20e68cff226b1c8238e3f97216a9c4213466c20",
-    "ledger": "808874695670f9d176d294942777488845fe815eb840a20a3f79348e34765594",
+    "world": "97d487c0a756e581b18d752da3f7020620ce8a5274736b19e25b198f28c8c710",
+    "maps": "e2f7b0c3d1470667a996d7a24a737e1f68220890627120c735204a9442382267",
+    "ledger": "c33ec456f9bc305d9d2da69ed49347d9fdfb74e852d1f74e3143c54a8dedd097",
 }
 
 

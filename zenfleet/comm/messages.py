@@ -130,13 +130,13 @@ def decode_robot_message(payload: bytes, owner: int, limits: MessageLimits) -> R
         time_s = _float(d, "ts")
         pose = _floats(d, "p", 3)
         width = _int(d, "w", 2, 4)
-        if width not in (2, 4):
+        if width == 3:
             raise _Invalid("out_of_range", "w must be 2 or 4")
         raw_cells, raw_values = _bytes(d, "c"), _bytes(d, "q")
-        if len(raw_cells) % width or len(raw_cells) // width != len(raw_values):
+        if len(raw_cells) != width * len(raw_values):
             raise _Invalid("shape", "cell indices and values differ in count")
-        cells = np.frombuffer(raw_cells, dtype="<u2" if width == 2 else "<u4").astype(np.uint32)
-        if len(cells) and int(cells.max()) >= limits.n_cells:
+        cells = np.frombuffer(raw_cells, dtype=_CELL_DTYPES[width]).astype(np.uint32)
+        if raw_values and cells.max() >= limits.n_cells:
             raise _Invalid("out_of_range", "cell index outside the map")
         values = np.frombuffer(raw_values, dtype=np.int8).copy()
         boxes = _boxes(d, limits.n_boxes)
@@ -148,8 +148,13 @@ def decode_robot_message(payload: bytes, owner: int, limits: MessageLimits) -> R
     return RobotMessage(sender, tick, time_s, pose, cells, values, boxes, intent)
 
 
+_CELL_DTYPES = {2: np.dtype("<u2"), 4: np.dtype("<u4")}  # cell index bytes on the wire ("w")
+
+
 def _boxes(d: dict, n_boxes: int) -> tuple[BoxSighting, ...]:
     raw = _field(d, "b", list)
+    if not raw:
+        return ()
     if len(raw) > n_boxes:
         raise _Invalid("shape", "more box sightings than boxes")
     out = []

@@ -64,6 +64,8 @@ class LinkFaults:
 
     def lost(self, sender: int, receiver: int, tick: int) -> bool:
         state = self.timeline.state_at(tick)
+        if state.quiet:
+            return False
         if state.blocked(sender, receiver):
             return True
         p = state.link_p(sender, receiver)

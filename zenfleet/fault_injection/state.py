@@ -7,6 +7,7 @@ tell which rules applied to a message of any tick."""
 from __future__ import annotations
 
 import bisect
+import functools
 import re
 from dataclasses import dataclass, field, replace
 
@@ -41,6 +42,11 @@ class FaultState:
     cuts: frozenset[tuple[int, int]] = frozenset()  # directed (sender, receiver) links that deliver nothing
     partition: tuple[tuple[int, ...], ...] = ()  # groups; links between groups deliver nothing
     silenced: frozenset[int] = frozenset()  # robots that send nothing
+
+    @functools.cached_property
+    def quiet(self) -> bool:
+        """No fault at all: every message delivered, on time (asked for every message: computed once)."""
+        return self == FaultState(burst_length=self.burst_length)  # a burst length alone changes nothing
 
     def link_p(self, sender: int, receiver: int) -> float | None:
         for j, i, p in self.link_loss:

@@ -162,11 +162,28 @@ def take_delta(logodds_row, sent_q_row, threshold, max_cells, l_max, q, change, 
     return n
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _class_of(v, th):
+    """+1 occupied (L > th), -1 free (L < -th), 0 unknown."""
+    return 1 if v > th else (-1 if v < -th else 0)
+
+
 @njit(cache=True, nogil=True)
 def classify(logodds, threshold, out):
-    """out (R, cells) int8: +1 occupied (L > threshold), -1 free (L < -threshold), 0 unknown."""
+    """out (R, cells) int8: each cell's class (_class_of)."""
     th = np.float32(threshold)
     for r in range(logodds.shape[0]):
         for c in range(logodds.shape[1]):
-            v = logodds[r, c]
-            out[r, c] = 1 if v > th else (-1 if v < -th else 0)
+            out[r, c] = _class_of(logodds[r, c], th)
+
+
+@njit(cache=True, nogil=True)
+def count_agreeing(logodds, threshold, truth, out):
+    """out (R,) int64: how many cells of each row classify (_class_of) as `truth` (cells,) int8 says, without
+    building the rows' class maps (a reward reads this every step)."""
+    th = np.float32(threshold)
+    for r in range(logodds.shape[0]):
+        n = 0
+        for c in range(logodds.shape[1]):  # branch-free: vectorised
+            n += _class_of(logodds[r, c], th) == truth[c]
+        out[r] = n

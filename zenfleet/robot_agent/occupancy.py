@@ -77,6 +77,14 @@ class OccupancyMaps:
         kernels.classify(L, self.cfg.class_threshold, out)
         return out[0] if one else out
 
+    def agreeing(self, rows: slice, truth: np.ndarray) -> np.ndarray:
+        """(R,) per row: how many cells it classifies as `truth` (cells,) int8 of +1 / -1 (classes(rows) == truth,
+        counted without building the class maps)."""
+        L = self.logodds[rows]
+        out = np.empty(len(L), dtype=np.int64)
+        kernels.count_agreeing(L, self.cfg.class_threshold, np.ascontiguousarray(truth, dtype=np.int8), out)
+        return out
+
     def quantized(self, row: int) -> np.ndarray:
         return np.rint(self.logodds[row] * (Q_MAX / self.cfg.l_max)).astype(np.int8)
 

@@ -23,7 +23,7 @@ from zenfleet.fault_injection.links import LinkFaults
 from zenfleet.fault_injection.outages import RobotChange, RobotConditions, RobotFaultExecutor
 from zenfleet.fault_injection.plan import build_timeline, dropped_robots, robot_faults
 from zenfleet.grid import arena_grid
-from zenfleet.metrics import composite_score, fleet_metrics, map_accuracy
+from zenfleet.metrics import composite_score, fleet_metrics, truth_classes
 from zenfleet.robot_agent.brain import Decision, RobotBrains
 from zenfleet.robot_io.frame import SensorFrame
 from zenfleet.robot_io.observation_spec import OBS_DIM
@@ -73,6 +73,7 @@ class FleetBatch:
         self.transports: list[LocalTransport] = []
         for b in range(n_envs):
             self._new_comm(b)
+        self._truth = truth_classes(self.world.ground_truth_map)
         self._terms = np.zeros((n_envs, 3))  # transport, map accuracy %, energy J: the score's terms now
         self.profile = {"robot_core_s": 0.0}  # the robots' steps, transport included (per step: world.profile)
 
@@ -162,12 +163,14 @@ class FleetBatch:
     def _perceive(self, inbox: list[list], frame: SensorFrame, fleets: Sequence[int] | None = None) -> None:
         """Every robot (of `fleets` only, when given) hears what is due, senses its row of the (B, N, ...) frame
         and observes."""
-        fleets = range(self.n_envs) if fleets is None else fleets
-        idx = np.asarray(fleets, dtype=np.int64)
-        rows = (idx[:, None] * self.n + np.arange(self.n)).reshape(-1)
-        flat = SensorFrame(np.repeat(np.asarray(frame.tick)[idx], self.n), 0.0,
-                           *(getattr(frame, k)[idx].reshape(len(rows), *getattr(frame, k).shape[2:])
-                             for k in SensorFrame.ARRAYS))
+        if fleets is None:  # every fleet: the frame's rows as they are (views, no copies)
+            rows, ticks, arrays = None, np.repeat(frame.tick, self.n), [getattr(frame, k) for k in SensorFrame.ARRAYS]
+        else:
+            idx = np.asarray(fleets, dtype=np.int64)
+            rows = (idx[:, None] * self.n + np.arange(self.n)).reshape(-1)
+            ticks = np.repeat(np.asarray(frame.tick)[idx], self.n)
+            arrays = [getattr(frame, k)[idx] for k in SensorFrame.ARRAYS]
+        flat = SensorFrame(ticks, 0.0, *(a.reshape(len(ticks), *a.shape[2:]) for a in arrays))
         self.obs = self.brains.perceive(inbox, flat, rows).reshape(self.n_envs, self.n, OBS_DIM)
 
     def _robot_faults_at(self, b: int, tick: int) -> None:
@@ -218,8 +221,8 @@ class FleetBatch:
     # --- metrics ---------------------------------------------------------------------------------------
 
     def map_accuracy(self, b: int) -> np.ndarray:
-        """(N,) each robot's map accuracy in [0, 1]."""
-        return map_accuracy(self.brains.maps.classes(self.rows(b)), self.world.ground_truth_map)
+        """(N,) each robot's map accuracy in [0, 1] (metrics.map_accuracy of its classes, counted in one pass)."""
+        return self.brains.maps.agreeing(self.rows(b), self._truth) / self._truth.size
 
     def _current_terms(self, b: int) -> np.ndarray:
         """The score's terms of fleet b now: boxes delivered, mean map accuracy of live robots (%), energy (J)."""

@@ -45,7 +45,9 @@ def build_mjcf(cfg: WorldConfig) -> str:
     # The implicit integrator treats the servos' velocity feedback implicitly (stable at stiff gains and
     # 5-10 ms steps). implicitfast was measured 15 % cheaper but made acceleration depend on the heading
     # (a robot at yaw 1 rad covered 11 % less in its first step than one at yaw 0); implicit is isotropic.
-    ET.SubElement(root, "option", timestep=repr(cfg.sim_dt_s), integrator="implicit")
+    # Elliptic friction cones for the same reason (a pyramidal cone's friction depends on the direction a box
+    # slides in); with the Newton solver they were also 9 % cheaper here (bench/world_step.py).
+    ET.SubElement(root, "option", timestep=repr(cfg.sim_dt_s), integrator="implicit", cone="elliptic")
     visual = ET.SubElement(root, "visual")
     ET.SubElement(visual, "global", offwidth="1280", offheight="960")
     asset = ET.SubElement(root, "asset")
