@@ -83,8 +83,10 @@ class RunFiles:
         if self._trajectory is None:
             self._trajectory = open(self.path / TRAJECTORY, "w")  # noqa: SIM115  # closed in close
             self._trajectory.write(",".join(TRAJECTORY_COLUMNS) + "\n")
+        # Python floats, not numpy scalars: formatting them is several times cheaper (every tick, every robot)
         rows = [f"{tick},{i},{p[0]:.5f},{p[1]:.5f},{p[2]:.5f},{v[0]:.5f},{v[1]:.5f},{v[2]:.5f},{int(a)}"
-                for i, (p, v, a) in enumerate(zip(poses, velocities, actions, strict=True))]
+                for i, (p, v, a) in enumerate(zip(np.asarray(poses).tolist(), np.asarray(velocities).tolist(),
+                                                  np.asarray(actions).tolist(), strict=True))]
         self._trajectory.write("\n".join(rows) + "\n")
         self._trajectory.flush()
 

@@ -5,6 +5,7 @@ Keys are short because the robot-to-robot message lives under a ~600-byte budget
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 from dataclasses import dataclass, field
@@ -136,7 +137,7 @@ def decode_robot_message(payload: bytes, owner: int, limits: MessageLimits) -> R
         if len(raw_cells) != width * len(raw_values):
             raise _Invalid("shape", "cell indices and values differ in count")
         cells = np.frombuffer(raw_cells, dtype=_CELL_DTYPES[width]).astype(np.uint32)
-        if raw_values and cells.max() >= limits.n_cells:
+        if raw_values and np.maximum.reduce(cells) >= limits.n_cells:  # (ndarray.max's wrapper costs a third more)
             raise _Invalid("out_of_range", "cell index outside the map")
         values = np.frombuffer(raw_values, dtype=np.int8).copy()
         boxes = _boxes(d, limits.n_boxes)
@@ -266,16 +267,22 @@ def decode_sensors(payload: bytes, owner: int, n_beams: int, n_boxes: int) -> Se
         if not isinstance(acted, list) or len(acted) > 4096 or not all(_is_int(x) and x >= 0 for x in acted):
             raise _Invalid("type", "a")
         robot = _int(d, "r", 0, 2**31)
-        arrays = {}
+        sizes = {"beams": n_beams, "boxes": n_boxes}
+        raws = []
         for name, shape in SENSOR_ARRAYS.items():
-            size = {"beams": n_beams, "boxes": n_boxes}.get(shape[0], shape[0])
             raw = _bytes(d, name)
-            if len(raw) != 8 * size:
+            if len(raw) != 8 * sizes.get(shape[0], shape[0]):
                 raise _Invalid("shape", name)
-            arr = np.frombuffer(raw, dtype="<f8").copy()
-            if not np.isfinite(arr).all():
-                raise _Invalid("non_finite", name)
-            arrays[name] = arr
+            raws.append(raw)
+        # one array for all of them (one copy, one finiteness check), then a view per reading
+        flat = np.frombuffer(b"".join(raws), dtype="<f8").copy()
+        bounds = list(itertools.accumulate((len(raw) // 8 for raw in raws), initial=0))
+        if not np.isfinite(flat).all():
+            first = int(np.flatnonzero(~np.isfinite(flat))[0])
+            raise _Invalid("non_finite", next(name for name, stop in zip(SENSOR_ARRAYS, bounds[1:], strict=True)
+                                              if first < stop))
+        arrays = {name: flat[start:stop] for name, start, stop in zip(SENSOR_ARRAYS, bounds, bounds[1:],
+                                                                      strict=False)}
         visible = np.frombuffer(_bytes(d, "bv"), dtype=np.uint8)
         if len(visible) != n_boxes or visible.max(initial=0) > 1:
             raise _Invalid("shape", "bv")
