@@ -111,3 +111,19 @@ def test_map_knowledge_crosses_the_ring_hop_by_hop_and_fc_at_once():
     assert _gossip_first_tick("ring", 1, cell) == 1
     assert _gossip_first_tick("fc", 5, cell) == 1
     assert _gossip_first_tick("mh", 9, cell) == 3  # 0 -> 3 -> 8 -> 9
+
+
+def test_scans_inserted_by_threads_give_the_same_bits():
+    cfg = make_config()
+    grid = arena_grid(cfg.world)
+    rng = np.random.default_rng(11)
+    n = 20
+    serial, threaded = OccupancyMaps(grid, n, cfg.mapping), OccupancyMaps(grid, n, cfg.mapping, n_threads=2)
+    for _ in range(5):
+        poses = np.column_stack([rng.uniform(-4, 4, n), rng.uniform(-4, 4, n), rng.uniform(-np.pi, np.pi, n)])
+        ranges = rng.uniform(0.2, 9.0, (n, cfg.world.lidar.n_beams))
+        rows = rng.permutation(n)[:17]  # some rows only, out of order
+        serial.integrate(poses[:17], ranges[:17], cfg.world.lidar.max_range_m, rows)
+        threaded.integrate(poses[:17], ranges[:17], cfg.world.lidar.max_range_m, rows)
+    assert (serial.logodds != 0).sum() > 1000
+    assert np.array_equal(serial.logodds, threaded.logodds)

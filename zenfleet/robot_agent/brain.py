@@ -80,14 +80,14 @@ class Controller(Protocol):
 
 class RobotBrains:
     """State of the robots `ids` (global robot ids), one row each. `in_degree[r]` is how many robots row r
-    is meant to hear (for the observation's heard fraction)."""
+    is meant to hear (for the observation's heard fraction); `n_threads` insert the scans (OccupancyMaps)."""
 
-    def __init__(self, cfg: Config, ids, in_degree=None):
+    def __init__(self, cfg: Config, ids, in_degree=None, n_threads: int = 1):
         self.cfg = cfg
         self.ids = np.asarray(ids, dtype=np.int64)
         n_rows = len(self.ids)
         self.grid = arena_grid(cfg.world)
-        self.maps = OccupancyMaps(self.grid, n_rows, cfg.mapping)
+        self.maps = OccupancyMaps(self.grid, n_rows, cfg.mapping, n_threads)
         self.neighbours = NeighbourTable(n_rows, cfg.world.n_robots)
         self.boxes = BoxMemory(n_rows, cfg.world.goal_zones)
         self.history = np.full((n_rows, spec.HISTORY), -1, dtype=np.int64)

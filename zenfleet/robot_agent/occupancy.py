@@ -5,6 +5,8 @@ by row, so a robot's map is the same bits whichever way it is held."""
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from zenfleet.config.schema import MappingConfig
@@ -12,10 +14,16 @@ from zenfleet.grid import GridSpec
 from zenfleet.robot_agent import kernels
 from zenfleet.robot_agent.kernels import Q_MAX
 
+MIN_ROWS_PER_THREAD = 8  # fewer, and handing rows to a thread costs more than it saves
+
 
 class OccupancyMaps:
-    def __init__(self, grid: GridSpec, n_rows: int, cfg: MappingConfig):
+    def __init__(self, grid: GridSpec, n_rows: int, cfg: MappingConfig, n_threads: int = 1):
+        """`n_threads` > 1: scans are inserted by that many threads, each on its own rows (the kernel releases
+        the GIL; rows are independent, so the bits do not depend on it)."""
         self.grid = grid
+        self.n_threads = n_threads
+        self._pool: ThreadPoolExecutor | None = None
         self.cfg = cfg
         self.n_rows = n_rows
         self.n_cells = grid.nx * grid.ny
@@ -24,8 +32,8 @@ class OccupancyMaps:
         self.sent_q = np.zeros((n_rows, self.n_cells), dtype=np.int8)
         self._patterns: dict[tuple[int, float], _RayPattern] = {}
         # the kernels' scratch space and a delta's output buffers
-        self._delta = np.zeros(self.n_cells + 1, dtype=np.float32)
-        self._samples = np.zeros(0, dtype=np.int32)
+        self._scratch = [(np.zeros(self.n_cells + 1, dtype=np.float32), np.zeros(0, dtype=np.int32))
+                         for _ in range(n_threads)]  # per thread: a scan's delta, a beam's cells
         self._q = np.zeros(self.n_cells, dtype=np.int8)
         self._change = np.zeros(self.n_cells, dtype=np.uint8)
         # share_threshold in quantised steps (at least one)
@@ -50,15 +58,30 @@ class OccupancyMaps:
         it: a return lies on a surface, often a cell edge, and the cell inside the object is the one to mark)
         gets l_occ instead. Each cell changes at most once per scan."""
         pattern = self._pattern(ranges_m.shape[1], max_range_m)
-        if len(self._samples) < pattern.prefix[:, -1].max():
-            self._samples = np.zeros(pattern.prefix[:, -1].max(), dtype=np.int32)
+        need = int(pattern.prefix[:, -1].max())
+        self._scratch = [(delta, cells if len(cells) >= need else np.zeros(need, dtype=np.int32))
+                         for delta, cells in self._scratch]
         g, cfg = self.grid, self.cfg
         rows = np.arange(len(poses)) if rows is None else np.asarray(rows, dtype=np.int64)
-        kernels.integrate_scans(self.logodds, rows, np.ascontiguousarray(poses, dtype=np.float64),
-                                np.ascontiguousarray(ranges_m, dtype=np.float64), float(max_range_m), pattern.x,
-                                pattern.y, pattern.start, pattern.prefix, pattern.beam_cos, pattern.beam_sin, g.cell_m,
-                                g.x0_m, g.y0_m, g.nx, g.ny, cfg.l_free, cfg.l_occ, cfg.l_max, self._delta,
-                                self._samples)
+        poses = np.ascontiguousarray(poses, dtype=np.float64)
+        ranges_m = np.ascontiguousarray(ranges_m, dtype=np.float64)
+
+        def insert(part: slice, scratch: tuple[np.ndarray, np.ndarray]) -> None:
+            kernels.integrate_scans(self.logodds, rows[part], poses[part], ranges_m[part], float(max_range_m),
+                                    pattern.x, pattern.y, pattern.start, pattern.prefix, pattern.beam_cos,
+                                    pattern.beam_sin, g.cell_m, g.x0_m, g.y0_m, g.nx, g.ny, cfg.l_free, cfg.l_occ,
+                                    cfg.l_max, *scratch)
+
+        k = min(self.n_threads, len(rows) // MIN_ROWS_PER_THREAD)
+        if k <= 1:
+            insert(slice(None), self._scratch[0])
+            return
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self.n_threads, thread_name_prefix="maps")
+        bounds = np.linspace(0, len(rows), k + 1).astype(int)
+        parts = [slice(bounds[j], bounds[j + 1]) for j in range(k)]
+        for done in [self._pool.submit(insert, part, self._scratch[j]) for j, part in enumerate(parts)]:
+            done.result()
 
     def _pattern(self, n_beams: int, max_range_m: float) -> _RayPattern:
         key = (n_beams, max_range_m)

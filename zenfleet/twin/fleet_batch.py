@@ -64,7 +64,8 @@ class FleetBatch:
         self.faults = [LinkFaults(0, build_timeline(cfg.faults, n)) for _ in range(n_envs)]
         self.robot_faults = robot_faults(cfg.faults, n)
         self.link_changes = scheduled_link_changes(cfg.faults)
-        self.brains = RobotBrains(cfg, np.tile(np.arange(n), n_envs), np.tile(self.topology.adjacency.sum(1), n_envs))
+        self.brains = RobotBrains(cfg, np.tile(np.arange(n), n_envs), np.tile(self.topology.adjacency.sum(1), n_envs),
+                                  n_threads=n_threads)
         self.obs = np.zeros((n_envs, n, OBS_DIM), dtype=np.float32)
         self.events: list[list[dict]] = [[] for _ in range(n_envs)]
         self.seeds = np.zeros(n_envs, dtype=np.int64)
