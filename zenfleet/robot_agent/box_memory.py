@@ -50,8 +50,7 @@ class BoxMemory:
                 self.seen_tick[row, s.box] = when
 
     def sightings(self, row: int, tick: int) -> tuple[BoxSighting, ...]:
-        seen, xy = self.seen_tick[row].tolist(), self.xy[row].tolist()  # Python numbers: cheap to pack
-        return tuple(BoxSighting(k, xy[k][0], xy[k][1], tick - seen[k]) for k in range(len(seen)) if seen[k] >= 0)
+        return sightings(self.seen_tick[row].tolist(), self.xy[row].tolist(), tick)  # Python numbers: cheap to pack
 
     def in_goal(self) -> np.ndarray:
         """(R, boxes): the believed position lies inside the box's own goal zone."""
@@ -63,3 +62,10 @@ class BoxMemory:
         d = np.where((self.seen_tick >= 0) & ~self.in_goal(), d, np.inf)
         best = d.argmin(axis=1)
         return np.where(np.isfinite(d[np.arange(len(d)), best]), best, -1)
+
+
+def sightings(seen_tick: list[int], xy: list[list[float]], tick: int) -> tuple[BoxSighting, ...]:
+    """A row's known boxes as told at `tick`, from its seen ticks and positions (Python lists: one row of
+    BoxMemory.seen_tick and .xy)."""
+    return tuple(BoxSighting(k, p[0], p[1], tick - t) for k, (t, p) in enumerate(zip(seen_tick, xy, strict=True))
+                 if t >= 0)

@@ -30,7 +30,7 @@ from zenfleet.config.schema import Config
 from zenfleet.grid import GridSpec, arena_grid
 from zenfleet.robot_agent import kernels
 from zenfleet.robot_agent import observation as ob
-from zenfleet.robot_agent.box_memory import BoxMemory
+from zenfleet.robot_agent.box_memory import BoxMemory, sightings
 from zenfleet.robot_agent.neighbours import NeighbourTable
 from zenfleet.robot_agent.occupancy import OccupancyMaps
 from zenfleet.robot_io import observation_spec as spec
@@ -148,7 +148,12 @@ class RobotBrains:
         self.history[:, 1:] = self.history[:, :-1]
         self.history[:, 0] = decision.actions
         rows = self._all_rows if rows is None else rows
-        return [self._compose(int(r), int(decision.intents[r])) for r in rows]
+        # Python numbers of every row at once (one conversion each, not one per row)
+        ticks, ids, intents, odom = (np.asarray(a).tolist() for a in (self.tick, self.ids, decision.intents,
+                                                                       self.odom))
+        seen, xy = self.boxes.seen_tick.tolist(), self.boxes.xy.tolist()
+        return [self._compose(r, ticks[r], ids[r], int(intents[r]), odom[r], seen[r], xy[r])
+                for r in np.asarray(rows).tolist()]
 
     def view(self) -> RobotView:
         nb = self.neighbours
@@ -211,13 +216,14 @@ class RobotBrains:
             w.robot.forward_speed_mps * step, w.robot.turn_rate_radps * step, w.robot.turn_rate_radps,
             w.episode_steps)
 
-    def _compose(self, row: int, intent: int) -> bytes:
-        """Row's message of this tick: pose estimate, box beliefs, intent and as much of what it newly learned
-        as the byte budget leaves room for."""
-        tick = int(self.tick[row])
-        head = robot_message_head(int(self.ids[row]), tick, tick * self.cfg.world.ctrl_dt_s,
-                                  self.odom[row].tolist(), self.boxes.sightings(row, tick), intent, self._width)
-        cells, values = self.maps.take_delta(row, cells_within(len(head), self.cfg.comm.budget_bytes, self._width))
+    def _compose(self, row: int, tick: int, sender: int, intent: int, pose: list, seen: list, xy: list) -> bytes:
+        """Row's message of this tick (its tick, id, intent, pose estimate and box beliefs given as Python
+        numbers): pose, box beliefs, intent and as much of what it newly learned as the byte budget leaves room
+        for."""
+        head = robot_message_head(sender, tick, tick * self.cfg.world.ctrl_dt_s, pose, sightings(seen, xy, tick),
+                                  intent, self._width)
+        cells, values = self.maps.take_delta(row, cells_within(len(head), self.cfg.comm.budget_bytes, self._width),
+                                             copy=False)  # made bytes at once
         self.heard_now[row] = 0
         return head + robot_message_cells(cells, values, self._width)
 

@@ -113,12 +113,14 @@ class OccupancyMaps:
 
     # --- gossip ----------------------------------------------------------------------------------------
 
-    def take_delta(self, row: int, max_cells: int) -> tuple[np.ndarray, np.ndarray]:
+    def take_delta(self, row: int, max_cells: int, copy: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """The cells worth telling neighbours: those whose value moved by at least share_threshold since this
         robot last sent them (from its own scans or adopted from others), largest change first (ties: lower
         index), at most `max_cells`, in index order. They count as sent; the rest wait for later messages."""
         n = kernels.take_delta(self.logodds[row], self.sent_q[row], self._share_q, max_cells, self.cfg.l_max,
                                self._q, self._change, self._cells, self._values)
+        if not copy:  # views of scratch buffers that the next call overwrites: for a caller that uses them now
+            return self._cells[:n], self._values[:n]
         return self._cells[:n].copy(), self._values[:n].copy()
 
     def merge(self, row: int, cells: np.ndarray, values_q: np.ndarray) -> int:
