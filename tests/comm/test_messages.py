@@ -516,6 +516,15 @@ def test_sensor_rejections(bundle, owner, n_beams, expected):
     assert reason(decode_sensors(encode_sensors(bundle), owner, n_beams, 3)) == expected
 
 
+def test_sensor_rejections_name_the_first_bad_reading_in_order():
+    d = msgpack.unpackb(encode_sensors(_sensor_bundle()))
+    nan_lidar = np.full(8, float("nan")).tobytes()
+    assert decode_sensors(pack(d | {"lidar_m": nan_lidar, "box_range_m": b"x"}), 0, 8, 3).detail == "lidar_m"
+    assert decode_sensors(pack(d | {"odom_pose": b"x", "accel_mps2": nan_lidar[:16]}), 0, 8, 3).detail == "odom_pose"
+    got = decode_sensors(pack(d | {"accel_mps2": np.array([0.0, float("inf")]).tobytes()}), 0, 8, 3)
+    assert (got.reason, got.detail) == ("non_finite", "accel_mps2")
+
+
 def test_sensor_rejections_type_and_size():
     d = msgpack.unpackb(encode_sensors(_sensor_bundle()))
     assert reason(decode_sensors(pack(d | {"g": "x"}), 0, 8, 3)) == "type"

@@ -23,8 +23,14 @@ pytestmark = pytest.mark.skipif(not can_fork(), reason="the fork server needs Li
 READY_S = 60.0
 
 
-def test_fork_server_detection():
+def test_fork_server_detection_tries_a_pidfd(monkeypatch):
     assert can_fork() == (sys.platform.startswith("linux") and hasattr(os, "pidfd_open"))
+
+    def refused(pid):  # a kernel before 5.3, or a seccomp filter: the call exists and fails
+        raise OSError(38, "Function not implemented")
+
+    monkeypatch.setattr(os, "pidfd_open", refused)
+    assert not can_fork()
 
 
 @pytest.fixture
@@ -48,6 +54,7 @@ def _lines(kids: Children, name: str, until_exit_s: float) -> list[str]:
 def test_a_forked_command_has_its_output_and_exit_status(children):
     child = children.spawn("robot_00", ["robot", "--help"])
     assert isinstance(child.proc, ForkedProcess)
+    assert os.getpgid(child.pid) == child.pid  # its own group before we heard its pid (not yet reaped)
     assert any(line.startswith("usage: zenfleet robot") for line in _lines(children, "robot_00", 30))
     assert child.proc.returncode == 0
     bad = children.spawn("robot_01", ["robot", "--id", "x"])

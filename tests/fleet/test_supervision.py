@@ -82,7 +82,7 @@ def test_no_process_outlives_the_launcher(tmp_path, sig):
         launch.wait_started()
         wait_for(lambda: tick(launch.run) >= 50, 60, "tick 50", launch.proc)
         pids = launch.pids()
-        assert len(pids) == 5  # router, world, 3 robots
+        assert len(pids) == 6  # router, world, the robots' fork server, 3 robots
         killed = time.monotonic()
         os.kill(launch.proc.pid, sig)
         wait_for(lambda: not any(alive(pid) for pid in pids), 10, "every child to exit")

@@ -268,19 +268,25 @@ def decode_sensors(payload: bytes, owner: int, n_beams: int, n_boxes: int) -> Se
             raise _Invalid("type", "a")
         robot = _int(d, "r", 0, 2**31)
         sizes = {"beams": n_beams, "boxes": n_boxes}
-        raws = []
+        raws, bad = [], None
         for name, shape in SENSOR_ARRAYS.items():
-            raw = _bytes(d, name)
-            if len(raw) != 8 * sizes.get(shape[0], shape[0]):
-                raise _Invalid("shape", name)
+            try:
+                raw = _bytes(d, name)
+                if len(raw) != 8 * sizes.get(shape[0], shape[0]):
+                    raise _Invalid("shape", name)
+            except _Invalid as exc:
+                bad = exc  # reported after any non-finite reading before it: checked array by array, in order
+                break
             raws.append(raw)
         # one array for all of them (one copy, one finiteness check), then a view per reading
         flat = np.frombuffer(b"".join(raws), dtype="<f8").copy()
         bounds = list(itertools.accumulate((len(raw) // 8 for raw in raws), initial=0))
         if not np.isfinite(flat).all():
             first = int(np.flatnonzero(~np.isfinite(flat))[0])
-            raise _Invalid("non_finite", next(name for name, stop in zip(SENSOR_ARRAYS, bounds[1:], strict=True)
+            raise _Invalid("non_finite", next(name for name, stop in zip(SENSOR_ARRAYS, bounds[1:], strict=False)
                                               if first < stop))
+        if bad is not None:
+            raise bad
         arrays = {name: flat[start:stop] for name, start, stop in zip(SENSOR_ARRAYS, bounds, bounds[1:],
                                                                       strict=False)}
         visible = np.frombuffer(_bytes(d, "bv"), dtype=np.uint8)

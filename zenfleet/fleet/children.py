@@ -11,7 +11,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from zenfleet.fleet.forkserver import ForkedProcess, ForkServer, can_fork
+from zenfleet.fleet.forkserver import ForkedProcess, ForkServer, NoReply, can_fork
 from zenfleet.proc import SUPERVISOR_ENV
 
 CHILD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
@@ -91,10 +91,12 @@ class Children:
 
     def await_forkserver(self, timeout_s: float) -> None:
         """Until the fork server is ready; if it failed, robots start as plain processes (and say so)."""
-        server, self._starting = self._starting, None
+        server = self._starting
         if server is None:
             return
-        if server.wait_ready(timeout_s):
+        ready = server.wait_ready(timeout_s)  # interrupted here, it stays in _starting for stop_forkserver
+        self._starting = None
+        if ready:
             self.forkserver = server
         else:
             print(f"zenfleet run: the fork server did not start (see {self.log_dir / 'forkserver.log'}); robots "
@@ -108,19 +110,31 @@ class Children:
         self.forkserver = self._starting = None
 
     def _fork(self, name: str, args: list[str], log) -> ForkedProcess | None:
-        """`args` forked from the fork server, or None if it is gone (then the caller spawns it plainly)."""
+        """`args` forked from the fork server, or None if it is gone (then the caller spawns it plainly). A
+        server that took the request and did not answer fails the run: a robot may exist that no one tracks,
+        and a second one with the same credentials would confuse the run."""
         read_end, write_end = os.pipe()
         try:
             pid = self.forkserver.spawn(args, write_end, log.fileno())
-        except OSError as exc:
+        except ConnectionError as exc:
             os.close(read_end)
-            print(f"zenfleet run: the fork server failed ({exc}); {name} and later robots start as plain "
-                  f"processes", file=sys.stderr)
+            print(f"zenfleet run: {exc}; {name} and later robots start as plain processes", file=sys.stderr)
             self.stop_forkserver()
             return None
+        except BaseException as exc:
+            os.close(read_end)
+            self.stop_forkserver()
+            if isinstance(exc, NoReply):
+                raise ChildFailed(f"{name}: {exc}") from None
+            raise
         finally:
             os.close(write_end)
-        return ForkedProcess(pid, os.fdopen(read_end, "rb"))
+        try:
+            return ForkedProcess(pid, os.fdopen(read_end, "rb"))
+        except OSError as exc:  # no pidfd after all: this robot cannot be watched, so it must not run
+            os.close(read_end)
+            _kill_and_reap(pid)
+            raise ChildFailed(f"{name}: cannot watch a forked robot ({exc})") from None
 
     def poll_lines(self, timeout_s: float) -> list[tuple[Child, str]]:
         """Lines the children printed within timeout_s."""
@@ -202,6 +216,14 @@ def _signal_group(proc: subprocess.Popen | ForkedProcess, sig: int) -> None:
     try:
         os.killpg(proc.pid, sig)
     except (ProcessLookupError, PermissionError):
+        pass
+
+
+def _kill_and_reap(pid: int) -> None:
+    try:
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+    except (ProcessLookupError, ChildProcessError):
         pass
 
 

@@ -15,6 +15,7 @@ Linux only; elsewhere (or if the server cannot start) robots are spawned as plai
 from __future__ import annotations
 
 import ctypes
+import gc
 import json
 import os
 import select
@@ -33,8 +34,15 @@ ARGV_PADDING = 2048
 
 
 def can_fork() -> bool:
-    """Whether robots can be forked here (Linux, with pidfds)."""
-    return sys.platform.startswith("linux") and hasattr(socket, "send_fds") and hasattr(os, "pidfd_open")
+    """Whether robots can be forked here: Linux, with pidfds that work (a kernel before 5.3 or a seccomp filter
+    refuses them at run time, not at import)."""
+    if not (sys.platform.startswith("linux") and hasattr(socket, "send_fds") and hasattr(os, "pidfd_open")):
+        return False
+    try:
+        os.close(os.pidfd_open(os.getpid()))
+    except OSError:
+        return False
+    return True
 
 
 class ForkedProcess:
@@ -52,8 +60,8 @@ class ForkedProcess:
         if self.returncode is None:
             try:
                 pid, status = os.waitpid(self.pid, os.WNOHANG)
-            except ChildProcessError:  # already reaped elsewhere: its status is lost
-                self._set(-9)
+            except ChildProcessError:  # already reaped elsewhere: its status is lost (Popen says 0 then)
+                self._set(0)
                 return self.returncode
             if pid != 0:
                 self._set(os.waitstatus_to_exitcode(status))
@@ -62,14 +70,17 @@ class ForkedProcess:
     def wait(self, timeout: float | None = None) -> int:
         if self.poll() is not None:
             return self.returncode
-        ready, _, _ = select.select([self._pidfd], [], [], timeout)
-        if not ready:
+        poller = select.poll()  # (select.select refuses fds past 1024)
+        poller.register(self._pidfd, select.POLLIN)
+        if not poller.poll(None if timeout is None else max(0, int(timeout * 1000))):
             raise subprocess.TimeoutExpired(f"robot pid {self.pid}", timeout)
         _, status = os.waitpid(self.pid, 0)
         self._set(os.waitstatus_to_exitcode(status))
         return self.returncode
 
     def kill(self) -> None:
+        if self.poll() is not None:  # reaped: the pid may be another process's by now
+            return
         try:
             os.kill(self.pid, 9)
         except ProcessLookupError:
@@ -78,6 +89,10 @@ class ForkedProcess:
     def _set(self, code: int) -> None:
         self.returncode = code
         os.close(self._pidfd)
+
+
+class NoReply(RuntimeError):
+    """The fork server took a request and gave no pid back."""
 
 
 class ForkServer:
@@ -114,12 +129,20 @@ class ForkServer:
         return self.ready
 
     def spawn(self, args: list[str], stdout_fd: int, stderr_fd: int, timeout_s: float = 10.0) -> int:
-        """Fork `zenfleet <args>` with these stdout and stderr; returns its pid. OSError if the server is gone."""
+        """Fork `zenfleet <args>` with these stdout and stderr; returns its pid. ConnectionError if the server is
+        gone before it took the request (nothing was forked); NoReply if it took it and did not answer (a robot
+        may have been forked: not safe to start another in its place)."""
         self.sock.settimeout(timeout_s)
-        socket.send_fds(self.sock, [json.dumps(args).encode()], [stdout_fd, stderr_fd])
-        reply = json.loads(self.sock.recv(256) or b"{}")
+        try:
+            socket.send_fds(self.sock, [json.dumps(args).encode()], [stdout_fd, stderr_fd])
+        except OSError as exc:
+            raise ConnectionError(f"the fork server is gone ({exc})") from None
+        try:
+            reply = json.loads(self.sock.recv(256) or b"{}")
+        except (OSError, ValueError) as exc:
+            raise NoReply(f"the fork server did not answer ({exc})") from None
         if "pid" not in reply:
-            raise OSError("the fork server is gone or refused the request")
+            raise NoReply("the fork server did not answer with a pid")
         return int(reply["pid"])
 
     def close(self, grace_s: float = 3.0) -> None:
@@ -145,17 +168,20 @@ def _show_command_line(argv: list[str]) -> None:
         start, end = int(fields[45]), int(fields[46])  # fields[0] is field 3 (state)
     except (OSError, IndexError, ValueError):
         return
-    data = "\0".join(argv).encode()[:max(0, end - start - 1)]
+    data = b"\0".join(os.fsencode(a) for a in argv)[:max(0, end - start - 1)]
     if start <= 0 or end <= start:
         return
     ctypes.memmove(start, data + b"\0" * (end - start - len(data)), end - start)
 
 
-def _become_robot(args: list[str], fds: list[int], sock: socket.socket, launcher: int) -> None:
-    """In the grandchild: the robot's own session and standard streams, then `zenfleet <args>`. Never returns."""
+def _become_robot(args: list[str], fds: list[int], sock: socket.socket, launcher: int, pid_w: int) -> None:
+    """In the grandchild: the robot's own session and standard streams, then `zenfleet <args>`. Never returns.
+    `pid_w` is closed once the robot leads its own session: the server (and so the launcher) hears the pid only
+    then, so that signalling its process group cannot miss."""
     code = 1
     try:
         os.setsid()
+        os.close(pid_w)
         null = os.open(os.devnull, os.O_RDONLY)
         os.dup2(null, 0)
         os.dup2(fds[0], 1)
@@ -172,8 +198,12 @@ def _become_robot(args: list[str], fds: list[int], sock: socket.socket, launcher
         from zenfleet.cli import main
 
         code = int(main(args) or 0)
-    except SystemExit as exc:  # argparse and friends
-        code = exc.code if isinstance(exc.code, int) else 1
+    except SystemExit as exc:  # argparse and friends, as the interpreter treats them
+        if exc.code is None or isinstance(exc.code, int):
+            code = exc.code or 0
+        else:
+            print(exc.code, file=sys.stderr)
+            code = 1
     except BaseException:  # noqa: BLE001  # a forked child must never return into the server's loop
         traceback.print_exc()
     finally:
@@ -209,8 +239,7 @@ def serve(sock: socket.socket) -> None:
             os.close(pid_r)
             robot = os.fork()
             if robot == 0:
-                os.close(pid_w)
-                _become_robot(args, fds, sock, launcher)
+                _become_robot(args, fds, sock, launcher, pid_w)
             os.write(pid_w, str(robot).encode())
             os._exit(0)
         os.close(pid_w)
@@ -239,6 +268,7 @@ def main(argv: list[str] | None = None) -> int:
     from zenfleet.robot_agent.brain import warm
 
     warm(load_config(None))  # kernel types depend on no config value: the defaults load (or compile) them all
+    gc.freeze()  # what is loaded stays as it is: robots' collections then leave these shared pages unwritten
     print("READY", flush=True)
     try:
         serve(sock)
