@@ -86,6 +86,7 @@ class RobotProcess:
         self.buffer: dict[tuple[int, int], tuple[bytes, RobotMessage, float]] = {}
         self.pending_sensors: list[SensorBundle] = []
         self.last_tick = -1
+        self.taken_tick = -1  # the tick of the bundle being stepped (or last stepped)
         self.last_action: bytes | None = None
         self.done = False
         self.late_messages = 0
@@ -164,7 +165,8 @@ class RobotProcess:
             self.newest_tick = max(self.newest_tick, bundle.tick)
             if bundle.tick == self.last_tick and self.last_action is not None:
                 self.bus.put(keys.action(self.run_id, self.i), self.last_action)  # the world asked again
-            elif bundle.tick > self.last_tick and len(self.pending_sensors) < MAX_PENDING_SENSORS:
+            elif (starts_a_step(bundle.tick, self.taken_tick, [b.tick for b in self.pending_sensors])
+                  and len(self.pending_sensors) < MAX_PENDING_SENSORS):
                 self.pending_sensors.append(bundle)
             return
         if key.kind == "comm" and key.robot in self.sender_set:
@@ -250,6 +252,7 @@ class RobotProcess:
             if self.pending_sensors:
                 bundle = min(self.pending_sensors, key=lambda b: b.tick)
                 self.pending_sensors = [b for b in self.pending_sensors if b.tick > bundle.tick]
+                self.taken_tick = bundle.tick
                 self.step(bundle)
             else:
                 self._pump(0.05)
@@ -382,6 +385,13 @@ class RobotProcess:
         if self.viz is not None:
             self.viz.close()
         self.bus.close()
+
+
+def starts_a_step(tick: int, taken_tick: int, pending_ticks) -> bool:
+    """Whether a sensor bundle of `tick` is one to step: later than the tick this robot last took up and not
+    already waiting. The world re-sends a tick's sensors to a robot silent for fleet.resend_s, as one waiting
+    for its neighbours is: such a copy must not make it step that tick twice (sending its message twice)."""
+    return tick > taken_tick and tick not in pending_ticks
 
 
 def main(argv: list[str] | None = None) -> int:
