@@ -147,13 +147,8 @@ class RobotBrains:
             self.boxes.forget(decision.forget)
         self.history[:, 1:] = self.history[:, :-1]
         self.history[:, 0] = decision.actions
-        rows = self._all_rows if rows is None else rows
-        # Python numbers of every row at once (one conversion each, not one per row)
-        ticks, ids, intents, odom = (np.asarray(a).tolist() for a in (self.tick, self.ids, decision.intents,
-                                                                       self.odom))
-        seen, xy = self.boxes.seen_tick.tolist(), self.boxes.xy.tolist()
-        return [self._compose(r, ticks[r], ids[r], int(intents[r]), odom[r], seen[r], xy[r])
-                for r in np.asarray(rows).tolist()]
+        rows = (self._all_rows if rows is None else np.asarray(rows)).tolist()
+        return self._compose(rows, np.asarray(decision.intents).tolist())
 
     def view(self) -> RobotView:
         nb = self.neighbours
@@ -216,16 +211,20 @@ class RobotBrains:
             w.robot.forward_speed_mps * step, w.robot.turn_rate_radps * step, w.robot.turn_rate_radps,
             w.episode_steps)
 
-    def _compose(self, row: int, tick: int, sender: int, intent: int, pose: list, seen: list, xy: list) -> bytes:
-        """Row's message of this tick (its tick, id, intent, pose estimate and box beliefs given as Python
-        numbers): pose, box beliefs, intent and as much of what it newly learned as the byte budget leaves room
-        for."""
-        head = robot_message_head(sender, tick, tick * self.cfg.world.ctrl_dt_s, pose, sightings(seen, xy, tick),
-                                  intent, self._width)
-        cells, values = self.maps.take_delta(row, cells_within(len(head), self.cfg.comm.budget_bytes, self._width),
-                                             copy=False)  # made bytes at once
-        self.heard_now[row] = 0
-        return head + robot_message_cells(cells, values, self._width)
+    def _compose(self, rows: list[int], intents: list[int]) -> list[bytes]:
+        """The message of each of `rows` this tick: pose estimate, box beliefs, intent and as much of what it
+        newly learned as the byte budget leaves room for (the heads first, then every row's delta at once: a
+        row's head does not depend on its delta)."""
+        # Python numbers of every row at once (one conversion each, not one per row)
+        ticks, ids, odom = self.tick.tolist(), self.ids.tolist(), self.odom.tolist()
+        seen, xy = self.boxes.seen_tick.tolist(), self.boxes.xy.tolist()
+        dt, budget, width = self.cfg.world.ctrl_dt_s, self.cfg.comm.budget_bytes, self._width
+        heads = [robot_message_head(ids[r], ticks[r], ticks[r] * dt, odom[r], sightings(seen[r], xy[r], ticks[r]),
+                                    int(intents[r]), width) for r in rows]
+        deltas = self.maps.take_deltas(rows, [cells_within(len(h), budget, width) for h in heads])
+        self.heard_now[rows] = 0
+        return [head + robot_message_cells(cells, values, width) for head, (cells, values) in zip(heads, deltas,
+                                                                                                  strict=True)]
 
 
 def _starts(counts: list[int]) -> np.ndarray:

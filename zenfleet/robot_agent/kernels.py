@@ -162,6 +162,16 @@ def take_delta(logodds_row, sent_q_row, threshold, max_cells, l_max, q, change, 
     return n
 
 
+@njit(cache=True, nogil=True)
+def take_deltas(logodds, sent_q, rows, max_cells, threshold, l_max, q, change, cells_out, values_out, counts):
+    """take_delta of each row rows[k] (distinct) with its own max_cells[k], into cells_out[k] / values_out[k]
+    ((R, at least max(max_cells))); counts[k]: how many."""
+    for k in range(len(rows)):
+        r = rows[k]
+        counts[k] = take_delta(logodds[r], sent_q[r], threshold, max_cells[k], l_max, q, change, cells_out[k],
+                               values_out[k])
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _class_of(v, th):
     """+1 occupied (L > th), -1 free (L < -th), 0 unknown."""

@@ -36,6 +36,7 @@ class OccupancyMaps:
                          for _ in range(n_threads)]  # per thread: a scan's delta, a beam's cells
         self._q = np.zeros(self.n_cells, dtype=np.int8)
         self._change = np.zeros(self.n_cells, dtype=np.uint8)
+        self._deltas = (np.zeros((0, 0), dtype=np.uint32), np.zeros((0, 0), dtype=np.int8), np.zeros(0, np.int64))
         # share_threshold in quantised steps (at least one)
         self._share_q = max(1, int(np.ceil(cfg.share_threshold * Q_MAX / cfg.l_max)))
         self._cells = np.zeros(self.n_cells, dtype=np.uint32)
@@ -66,21 +67,25 @@ class OccupancyMaps:
         poses = np.ascontiguousarray(poses, dtype=np.float64)
         ranges_m = np.ascontiguousarray(ranges_m, dtype=np.float64)
 
-        def insert(part: slice, scratch: tuple[np.ndarray, np.ndarray]) -> None:
+        def insert(part: slice, j: int) -> None:
             kernels.integrate_scans(self.logodds, rows[part], poses[part], ranges_m[part], float(max_range_m),
                                     pattern.x, pattern.y, pattern.start, pattern.prefix, pattern.beam_cos,
                                     pattern.beam_sin, g.cell_m, g.x0_m, g.y0_m, g.nx, g.ny, cfg.l_free, cfg.l_occ,
-                                    cfg.l_max, *scratch)
+                                    cfg.l_max, *self._scratch[j])
 
-        k = min(self.n_threads, len(rows) // MIN_ROWS_PER_THREAD)
+        self._by_rows(insert, len(rows))
+
+    def _by_rows(self, work, n: int) -> None:
+        """work(part, j) over rows [0, n) cut into n_threads parts (part j on thread j, with scratch j), or in
+        one part here when there are too few rows for threads to pay."""
+        k = min(self.n_threads, n // MIN_ROWS_PER_THREAD)
         if k <= 1:
-            insert(slice(None), self._scratch[0])
+            work(slice(None), 0)
             return
         if self._pool is None:
             self._pool = ThreadPoolExecutor(self.n_threads, thread_name_prefix="maps")
-        bounds = np.linspace(0, len(rows), k + 1).astype(int)
-        parts = [slice(bounds[j], bounds[j + 1]) for j in range(k)]
-        for done in [self._pool.submit(insert, part, self._scratch[j]) for j, part in enumerate(parts)]:
+        bounds = np.linspace(0, n, k + 1).astype(int)
+        for done in [self._pool.submit(work, slice(bounds[j], bounds[j + 1]), j) for j in range(k)]:
             done.result()
 
     def _pattern(self, n_beams: int, max_range_m: float) -> _RayPattern:
@@ -112,6 +117,24 @@ class OccupancyMaps:
         return np.rint(self.logodds[row] * (Q_MAX / self.cfg.l_max)).astype(np.int8)
 
     # --- gossip ----------------------------------------------------------------------------------------
+
+    def take_deltas(self, rows: list[int], max_cells: list[int]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """take_delta of each of `rows` (distinct), with its own max_cells: (cells, values) views of buffers that
+        the next call overwrites (for a caller that uses them at once). One kernel call."""
+        n = len(rows)
+        width = max(max_cells, default=0)
+        if self._deltas[0].shape[0] < n or self._deltas[0].shape[1] < width:
+            shape = (max(n, self._deltas[0].shape[0]), max(width, self._deltas[0].shape[1]))
+            self._deltas = (np.zeros(shape, dtype=np.uint32), np.zeros(shape, dtype=np.int8),
+                            np.zeros(shape[0], dtype=np.int64))
+        cells, values, counts = self._deltas
+        rows_a, max_a = np.asarray(rows, dtype=np.int64), np.asarray(max_cells, dtype=np.int64)
+
+        # On one thread: on two (160 rows) it saved 1.7 ms and cost the world's next step 4 ms (both cores'
+        # caches filled with maps, measured), unlike scan insertion, which pays.
+        kernels.take_deltas(self.logodds, self.sent_q, rows_a, max_a, self._share_q, self.cfg.l_max, self._q,
+                            self._change, cells, values, counts)
+        return [(cells[k, :c], values[k, :c]) for k, c in enumerate(counts[:n].tolist())]
 
     def take_delta(self, row: int, max_cells: int, copy: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """The cells worth telling neighbours: those whose value moved by at least share_threshold since this
