@@ -28,12 +28,14 @@ def alive(pid: int) -> bool:
         return False
 
 
-def wait_for(predicate, timeout_s: float, what: str, proc: subprocess.Popen | None = None) -> None:
+def wait_for(predicate, timeout_s: float, what, proc: subprocess.Popen | None = None) -> None:
+    """Until predicate(); `what` says what for (a string, or a function giving one at the failure)."""
     deadline = time.monotonic() + timeout_s
     while not predicate():
         if proc is not None and proc.poll() is not None:
-            raise AssertionError(f"the process exited ({proc.returncode}) while waiting for {what}")
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+            raise AssertionError(f"the process exited ({proc.returncode}) while waiting for "
+                                 f"{what() if callable(what) else what}")
+        assert time.monotonic() < deadline, f"timed out waiting for {what() if callable(what) else what}"
         time.sleep(0.05)
 
 

@@ -7,6 +7,7 @@ import json
 import os
 import signal
 import time
+from pathlib import Path
 
 import pytest
 
@@ -75,6 +76,18 @@ def test_the_router_is_restarted_and_the_run_goes_on_degraded(tmp_path):
     assert not any(alive(pid) for pid in launch.pids())
 
 
+def _describe(pids: list[int]) -> list[str]:
+    """Each pid's name and state, as the kernel has them (for a failure message)."""
+    out = []
+    for pid in pids:
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+            out.append(f"{pid} {stat[stat.index('(') + 1:stat.rindex(')')]} {stat.rsplit(')', 1)[1].split()[0]}")
+        except OSError:
+            out.append(f"{pid} gone")
+    return out
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGHUP, signal.SIGTERM])
 def test_no_process_outlives_the_launcher(tmp_path, sig):
@@ -85,7 +98,8 @@ def test_no_process_outlives_the_launcher(tmp_path, sig):
         assert len(pids) == 6  # router, world, the robots' fork server, 3 robots
         killed = time.monotonic()
         os.kill(launch.proc.pid, sig)
-        wait_for(lambda: not any(alive(pid) for pid in pids), 10, "every child to exit")
+        wait_for(lambda: not any(alive(pid) for pid in pids), 10,
+                 lambda: f"every child to exit; still there: {_describe([p for p in pids if alive(p)])}")
         elapsed = time.monotonic() - killed
         launch.proc.wait(30)
     print(f"{sig.name}: last child gone {elapsed:.3f} s after the launcher was signalled")

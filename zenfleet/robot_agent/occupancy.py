@@ -149,8 +149,9 @@ class OccupancyMaps:
     def merge(self, row: int, cells: np.ndarray, values_q: np.ndarray) -> int:
         """Adopt a neighbour's value wherever it is more confident than this robot's own (|L| larger). No
         summing, so what a robot hears back from its neighbours never inflates its own belief. Compared as
-        sent (quantised): an echo of this robot's own value is never "more confident". Cells strictly
-        increasing (the decoder refuses others). Returns the number of cells adopted."""
+        sent (quantised): an echo of this robot's own value is never "more confident". Cells in any order
+        (take_delta sends them increasing; the decoder does not insist: a cell listed twice is merged twice, the
+        more confident value winning). Returns the number of cells adopted."""
         return kernels.merge_cells(self.logodds[row], cells, values_q, self.cfg.l_max)
 
 
