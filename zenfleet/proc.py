@@ -53,6 +53,17 @@ def memory_mb() -> dict[str, float]:
     return out
 
 
+def leave_now(code: int) -> None:
+    """Exit at once with `code`, standard streams flushed (everything else written already): for a process
+    whose last step, closing its Zenoh session, did not finish in time (zenoh_session.close_within)."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
 def report_resources(name: str) -> None:
     """One RESOURCES line on stderr (the process log): CPU seconds and resident memory."""
     use = resource.getrusage(resource.RUSAGE_SELF)

@@ -3,12 +3,13 @@ maximum message size, and the link's going and coming back as messages."""
 
 from __future__ import annotations
 
+import threading
 import time
 
 import pytest
 
 from zenfleet.comm.ledger import MessageLedger
-from zenfleet.comm.zenoh_session import Bus, client_config, open_router, router_config
+from zenfleet.comm.zenoh_session import Bus, client_config, close_within, open_router, router_config
 from zenfleet.proc import free_port
 
 
@@ -130,3 +131,12 @@ def test_the_ledger_counts_what_a_gap_swallowed_as_lost_in_flight_and_nothing_mo
     assert ledger.lost_in_flight[0, 1] == 3 and ledger.lost_in_flight.sum() == 3
     assert set(ledger.violations()) == {(1, 2), (2, 0)}
     assert ledger.totals()["lost_in_flight"] == 3
+
+
+def test_a_close_that_hangs_is_waited_for_only_so_long():
+    release = threading.Event()
+    t0 = time.monotonic()
+    assert not close_within(lambda: release.wait(30), timeout_s=0.2)  # as zenoh's can, for ~10 s
+    assert time.monotonic() - t0 < 5
+    release.set()
+    assert close_within(lambda: None, timeout_s=5)

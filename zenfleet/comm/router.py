@@ -9,8 +9,8 @@ import sys
 import threading
 from pathlib import Path
 
-from zenfleet.comm.zenoh_session import init_logging, open_router
-from zenfleet.proc import die_with_supervisor, name_process, report_resources
+from zenfleet.comm.zenoh_session import close_within, init_logging, open_router
+from zenfleet.proc import die_with_supervisor, leave_now, name_process, report_resources
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,7 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     while not stop.wait(0.2):
         pass
     report_resources("router")
-    session.close()
+    if not close_within(session.close):
+        leave_now(0)
     return 0
 
 

@@ -21,6 +21,9 @@ RETRY = {"period_init_ms": 100, "period_max_ms": 200, "period_increase_factor": 
 NO_SHM = {"enabled": False}
 # Zenoh's own default is 1 GiB; runs set theirs from the largest valid message (MessageLimits.max_message_bytes).
 DEFAULT_MAX_MESSAGE_BYTES = 1 << 20
+# Zenoh's own close can block ~10 s (a client mid-reconnect to a router that is gone: eclipse-zenoh/zenoh#2675):
+# a process that is leaving anyway waits this long for it, then leaves without it (close_within).
+CLOSE_WAIT_S = 2.0
 # When a session's router link goes, zenoh reports it and the liveliness tokens it takes with it in either order
 # (measured), within this: a token gone this shortly before the link went went with the link.
 LINK_RACE_S = 0.05
@@ -241,6 +244,24 @@ class Bus:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def close_within(close, timeout_s: float = CLOSE_WAIT_S) -> bool:
+    """Run `close` (a Bus's or a session's) for at most timeout_s, on a thread of its own; True if it finished.
+    If not, the caller should leave with os._exit (zenfleet.proc.leave_now): the interpreter's own teardown
+    would wait on the same close."""
+    done = threading.Event()
+
+    def run() -> None:
+        try:
+            close()
+        except zenoh.ZError:
+            pass
+        finally:
+            done.set()
+
+    threading.Thread(target=run, name="zenoh-close", daemon=True).start()
+    return done.wait(timeout_s)
 
 
 def open_router(cfg: dict) -> zenoh.Session:

@@ -17,13 +17,21 @@ import numpy as np
 
 from zenfleet.comm.credentials import read_credentials
 from zenfleet.comm.messages import MessageLimits
-from zenfleet.comm.zenoh_session import Bus, client_config_for
+from zenfleet.comm.zenoh_session import Bus, client_config_for, close_within
 from zenfleet.config import Config, ConfigError, load_config
 from zenfleet.config.world import EPISODE_STEPS
 from zenfleet.episode_record import EpisodeRecorder
 from zenfleet.fault_injection.links import LinkFaults
 from zenfleet.fault_injection.plan import dropped_robots
-from zenfleet.proc import LAUNCHER_LOST, Stop, StopSignals, die_with_supervisor, name_process, report_resources
+from zenfleet.proc import (
+    LAUNCHER_LOST,
+    Stop,
+    StopSignals,
+    die_with_supervisor,
+    leave_now,
+    name_process,
+    report_resources,
+)
 from zenfleet.robot_io.frame import SensorFrame
 from zenfleet.run_record import RunFiles, mark_manifest
 from zenfleet.topologies import build_topology
@@ -131,11 +139,12 @@ class WorldServer:
         if launcher_pid is not None:
             self.recorder.event("launcher_lost", max(self.world.tick, 0), launcher_pid=launcher_pid)
 
-    def close(self) -> None:
+    def close(self) -> bool:
+        """Everything written and closed; False if the Zenoh session did not close in time (then leave)."""
         self.recorder.close()
         self.files.close()
         report_resources("world")
-        self.bus.close()
+        return close_within(self.bus.close)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -168,21 +177,26 @@ def main(argv: list[str] | None = None) -> int:
     server.inbox.check_stop = stops.check
     print("READY world", flush=True)
     try:
-        server.protocol.wait_for_robots(server.expected)
-        metrics = server.run(args.steps or cfg.world.episode_steps)
-        print(f"DONE {json.dumps({'tick': metrics['tick'], 'ledger_ok': metrics['ledger_ok']})}", flush=True)
-        return 0
-    except Stop:
-        lost = stops.signal == LAUNCHER_LOST  # nobody else is left to say what happened
-        server.interrupted(supervisor if lost else None)
-        if lost:
-            mark_manifest(Path(args.run_dir), status="failed", error="the launcher died during the run")
-        return 130
-    except TimeoutError as exc:
-        print(f"zenfleet world: {exc}", file=sys.stderr)
-        return 3
-    finally:
+        try:
+            server.protocol.wait_for_robots(server.expected)
+            metrics = server.run(args.steps or cfg.world.episode_steps)
+            print(f"DONE {json.dumps({'tick': metrics['tick'], 'ledger_ok': metrics['ledger_ok']})}", flush=True)
+            code = 0
+        except Stop:
+            lost = stops.signal == LAUNCHER_LOST  # nobody else is left to say what happened
+            server.interrupted(supervisor if lost else None)
+            if lost:
+                mark_manifest(Path(args.run_dir), status="failed", error="the launcher died during the run")
+            code = 130
+        except TimeoutError as exc:
+            print(f"zenfleet world: {exc}", file=sys.stderr)
+            code = 3
+    except BaseException:  # a bug: close as always, and let it show
         server.close()
+        raise
+    if not server.close():  # all is written: do not wait on zenoh's teardown
+        leave_now(code)
+    return code
 
 
 if __name__ == "__main__":
