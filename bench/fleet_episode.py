@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from zenfleet.stress.scale import resources
+from zenfleet.stress.scale import resources, robot_cpu_s
 
 REPO = Path(__file__).resolve().parents[1]
 KEYS = ("machine", "ticks", "fleet_episode_s", "fleet_ticks_per_s", "fleet_launcher_total_s", "startup_s",
@@ -67,8 +67,7 @@ def main() -> int:
         res = resources(tmp / "fleet")
         same = (tmp / "fleet" / "trajectory.csv").read_bytes() == (tmp / "twin" / "trajectory.csv").read_bytes()
     robots = [r for name, r in res.items() if name.startswith("robot_")]
-    # Robots forked from the fork server did their imports and kernel loading there, once: its CPU is theirs.
-    robot_cpu_s = cpu(robots) + cpu([res["forkserver"]] if "forkserver" in res else [])
+    robot_cpu = robot_cpu_s(res)  # the fork server's included: it did the robots' imports and loading, once
     ticks = fleet["tick"]
     result = {
         "machine": f"{platform.machine()}, {os.cpu_count()} cpus",
@@ -86,7 +85,7 @@ def main() -> int:
         "same_trajectory_tls_as_tcp": same_tls,
         "robot_rss_mb_max": max(r["rss_mb"] for r in robots),
         "robot_peak_rss_mb_max": max(r["peak_rss_mb"] for r in robots),
-        "robot_cpu_s_mean": round(robot_cpu_s / len(robots), 3),
+        "robot_cpu_s_mean": round(robot_cpu / len(robots), 3),
         "forkserver_cpu_s": round(cpu([res["forkserver"]]), 3) if "forkserver" in res else None,
         "world_cpu_s": round(cpu([res["world"]]), 3),
         "router_cpu_s": round(cpu([res["router"]]), 3),
@@ -98,7 +97,7 @@ def main() -> int:
         "fleet_pss_mb_total": round(sum(r.get("pss_mb", 0.0) for r in res.values()), 1),
         # process CPU (startup included) over the episode's ticks: each robot's mean (its share of the fork
         # server's included), the world's, the router's
-        "cpu_ms_per_tick": {"robot": round(robot_cpu_s / len(robots) / ticks * 1e3, 3),
+        "cpu_ms_per_tick": {"robot": round(robot_cpu / len(robots) / ticks * 1e3, 3),
                             "world": round(cpu([res["world"]]) / ticks * 1e3, 3),
                             "router": round(cpu([res["router"]]) / ticks * 1e3, 3)},
         "targets": {"fleet_episode_s": 16.0, "startup_s": 3.0, "robot_rss_mb_max": 160.0, "ratio": 2.0,

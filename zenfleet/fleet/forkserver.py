@@ -78,14 +78,6 @@ class ForkedProcess:
         self._set(os.waitstatus_to_exitcode(status))
         return self.returncode
 
-    def kill(self) -> None:
-        if self.poll() is not None:  # reaped: the pid may be another process's by now
-            return
-        try:
-            os.kill(self.pid, 9)
-        except ProcessLookupError:
-            pass
-
     def _set(self, code: int) -> None:
         self.returncode = code
         os.close(self._pidfd)

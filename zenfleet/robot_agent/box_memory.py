@@ -42,16 +42,6 @@ class BoxMemory:
         """Drop the beliefs marked (rows, boxes) stale: a controller found the box missing where it should be."""
         self.seen_tick[stale] = -1
 
-    def hear(self, row: int, sightings: tuple[BoxSighting, ...], sent_tick: int) -> None:
-        for s in sightings:
-            when = sent_tick - s.age_ticks
-            if when > self.seen_tick[row, s.box]:
-                self.xy[row, s.box] = (s.x_m, s.y_m)
-                self.seen_tick[row, s.box] = when
-
-    def sightings(self, row: int, tick: int) -> tuple[BoxSighting, ...]:
-        return sightings(self.seen_tick[row].tolist(), self.xy[row].tolist(), tick)  # Python numbers: cheap to pack
-
     def in_goal(self) -> np.ndarray:
         """(R, boxes): the believed position lies inside the box's own goal zone."""
         return ((self.xy >= self.zone_lo) & (self.xy <= self.zone_hi)).all(axis=-1)

@@ -39,8 +39,6 @@ class OccupancyMaps:
         self._deltas = (np.zeros((0, 0), dtype=np.uint32), np.zeros((0, 0), dtype=np.int8), np.zeros(0, np.int64))
         # share_threshold in quantised steps (at least one)
         self._share_q = max(1, int(np.ceil(cfg.share_threshold * Q_MAX / cfg.l_max)))
-        self._cells = np.zeros(self.n_cells, dtype=np.uint32)
-        self._values = np.zeros(self.n_cells, dtype=np.int8)
 
     def reset(self, rows=slice(None)) -> None:
         self.logodds[rows] = 0.0
@@ -136,15 +134,12 @@ class OccupancyMaps:
                             self._change, cells, values, counts)
         return [(cells[k, :c], values[k, :c]) for k, c in enumerate(counts[:n].tolist())]
 
-    def take_delta(self, row: int, max_cells: int, copy: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    def take_delta(self, row: int, max_cells: int) -> tuple[np.ndarray, np.ndarray]:
         """The cells worth telling neighbours: those whose value moved by at least share_threshold since this
         robot last sent them (from its own scans or adopted from others), largest change first (ties: lower
         index), at most `max_cells`, in index order. They count as sent; the rest wait for later messages."""
-        n = kernels.take_delta(self.logodds[row], self.sent_q[row], self._share_q, max_cells, self.cfg.l_max,
-                               self._q, self._change, self._cells, self._values)
-        if not copy:  # views of scratch buffers that the next call overwrites: for a caller that uses them now
-            return self._cells[:n], self._values[:n]
-        return self._cells[:n].copy(), self._values[:n].copy()
+        cells, values = self.take_deltas([row], [max_cells])[0]
+        return cells.copy(), values.copy()
 
     def merge(self, row: int, cells: np.ndarray, values_q: np.ndarray) -> int:
         """Adopt a neighbour's value wherever it is more confident than this robot's own (|L| larger). No

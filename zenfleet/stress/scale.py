@@ -29,6 +29,13 @@ def resources(run_dir: Path) -> dict[str, dict]:
     return out
 
 
+def robot_cpu_s(res: dict[str, dict]) -> float:
+    """CPU seconds (user + system) of a run's robot processes together, from resources(): the fork server's
+    included, since what it imported and loaded once it did for every robot."""
+    return sum(r["cpu_user_s"] + r["cpu_system_s"] for name, r in res.items()
+               if name.startswith("robot_") or name == "forkserver")
+
+
 def run_fleet(n: int, topology: str, seconds: float, out: Path, extra: tuple[str, ...] = ()) -> dict:
     """One lockstep `zenfleet run` of n robots; its per-tick wall cost and memory."""
     args = [sys.executable, "-m", "zenfleet", "run", "--topology", topology, "--seconds", repr(seconds),
@@ -41,16 +48,13 @@ def run_fleet(n: int, topology: str, seconds: float, out: Path, extra: tuple[str
     m = json.loads(done.stdout)
     res = resources(out)
     robots = [r for name, r in res.items() if name.startswith("robot_")]
-    # the fork server loaded what every robot imports, once: its CPU is the robots' too
-    robot_cpu_s = sum(r["cpu_user_s"] + r["cpu_system_s"] for r in [*robots, *([res["forkserver"]]
-                                                                                if "forkserver" in res else [])])
     return {"n": n, "topology": topology, "ticks": m["tick"], "status": json.loads(
                 (out / "manifest.json").read_text())["status"],
             "tick_ms": round(m["wall_time_s"] / max(m["tick"], 1) * 1000, 2),
             "startup_s": m.get("startup_s"),
             "rss_mb": round(sum(r["rss_mb"] for r in res.values()), 1),
             "robot_rss_mb_max": max((r["rss_mb"] for r in robots), default=math.nan),
-            "robot_cpu_ms_per_tick": round(robot_cpu_s / len(robots) / max(m["tick"], 1) * 1000, 3)
+            "robot_cpu_ms_per_tick": round(robot_cpu_s(res) / len(robots) / max(m["tick"], 1) * 1000, 3)
                                      if robots else math.nan,
             "world_ms_per_tick": m.get("world_ms_per_tick"),
             "messages_delivered": m["messages"]["delivered"], "ledger_ok": m["ledger_ok"],
