@@ -27,10 +27,9 @@ from zenfleet.comm.messages import (
     decode_sensors,
     encode_action,
     encode_control,
-    encode_robot_message,
     encode_sensors,
-    max_cells_within,
 )
+from zenfleet.comm.robot_wire import encode_robot_message, max_cells_within
 
 FAST = settings(max_examples=150, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
@@ -73,7 +72,7 @@ def robot_messages(draw, n_robots=BIG.n_robots, n_boxes=BIG.n_boxes, n_cells=BIG
     values = draw(st.lists(st.integers(-128, 127), min_size=k, max_size=k))
     n_sightings = draw(st.integers(0, n_boxes))
     boxes = tuple(BoxSighting(draw(st.integers(0, n_boxes - 1)), draw(finite), draw(finite),
-                              draw(st.integers(0, 2**63))) for _ in range(n_sightings))
+                              draw(st.integers(0, 2**63 - 1))) for _ in range(n_sightings))
     return RobotMessage(
         sender=draw(st.integers(0, n_robots - 1)), tick=draw(st.integers(0, 2**40)), time_s=draw(finite),
         pose=(draw(finite), draw(finite), draw(finite)), cells=np.array(cells, dtype=np.uint32),

@@ -13,8 +13,9 @@ from hypothesis import strategies as st
 from zenfleet.comm import local, receive
 from zenfleet.comm.ledger import MessageLedger
 from zenfleet.comm.local import LocalTransport
-from zenfleet.comm.messages import MessageLimits, Rejected, RobotMessage, decode_robot_message, encode_robot_message
+from zenfleet.comm.messages import MessageLimits, Rejected, RobotMessage, decode_robot_message
 from zenfleet.comm.receive import ReceivePath, deliver_all
+from zenfleet.comm.robot_wire import encode_robot_message, read_robot_message
 
 FAST = settings(max_examples=120, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 N = 5
@@ -69,7 +70,7 @@ def test_ledger_accounts_for_every_message(evs):
     rejected = [Counter() for _ in range(N)]
     for s, r, t, kind in evs:
         payload = valid(s, t) if kind == "valid" else INVALID[kind](s)
-        path.sent(s, r, len(payload))
+        path.sent(s, [r], len(payload))
         sent[s, r] += 1
         bytes_sent[s, r] += len(payload)
         got = path.arrive(s, r, payload)
@@ -112,7 +113,7 @@ def test_concrete_link_counts_and_energy():
     script = [(0, 1, valid(0)), (0, 1, valid(0)), (0, 2, valid(0)), (0, 2, b"\xc1"), (1, 2, valid(1)),
               (1, 2, valid(0)), (3, 2, b"\xc1"), (3, 1, INVALID["out_of_range"](3)), (4, 1, valid(4))]
     for s, r, payload in script:
-        path.sent(s, r, len(payload))
+        path.sent(s, [r], len(payload))
         path.arrive(s, r, payload)
     led = path.ledger
     assert led.check()
@@ -130,7 +131,7 @@ def test_concrete_link_counts_and_energy():
 
 def test_ledger_detects_an_unaccounted_message():
     path = _path()
-    path.sent(1, 3, 10)
+    path.sent(1, [3], 10)
     assert not path.ledger.check() and path.ledger.violations() == [(1, 3)]
     path.arrive(1, 3, valid(1))
     assert path.ledger.check()
@@ -142,13 +143,13 @@ def test_faults_see_the_message_tick_and_invalid_payloads_never_reach_them():
     seen = []
     path = _path(lambda s, r, t: seen.append((s, r, t)) or False)
     for payload in (b"\xc1 not msgpack", valid(1, 17), valid(1, 18)):
-        path.sent(1, 2, len(payload))
+        path.sent(1, [2], len(payload))
         assert path.arrive(1, 2, payload) is None
     assert seen == [(1, 2, 17), (1, 2, 18)]  # decided by the message's own tick, whatever the arrival time
     led = path.ledger
     assert led.dropped_fault[1, 2] == 2 and led.dropped_invalid[1, 2] == 1 and led.delivered.sum() == 0
     assert led.check() and path.rejected_totals() == {"malformed": 1} and path.energy_j.sum() == 0.0
-    path.sent(1, 2, 5)
+    path.sent(1, [2], 5)
     path.lost_in_flight(1, 2)  # still delayed when the run ended
     assert led.dropped_fault[1, 2] == 3 and led.check()
 
@@ -158,11 +159,11 @@ def test_delivered_payload_is_decoded_with_the_sender_as_owner(monkeypatch):
 
     def counting(payload, owner, limits):
         calls.append((owner, limits))
-        return decode_robot_message(payload, owner, limits)
+        return read_robot_message(payload, owner, limits)
 
-    monkeypatch.setattr(receive, "decode_robot_message", counting)
+    monkeypatch.setattr(receive, "read_robot_message", counting)
     path = _path()
-    path.sent(3, 0, 1)
+    path.sent(3, [0], 1)
     assert path.arrive(3, 0, valid(3)).sender == 3
     assert calls == [(3, LIMITS)]
 
@@ -170,10 +171,10 @@ def test_delivered_payload_is_decoded_with_the_sender_as_owner(monkeypatch):
 def test_supplied_decode_result_is_used():
     path = _path()
     msg = RobotMessage(2, 5, 0.0, (0.0, 0.0, 0.0))
-    path.sent(2, 4, 3)
+    path.sent(2, [4], 3)
     assert path.arrive(2, 4, b"\xc1\xc1\xc1", decoded=msg) is msg  # payload itself not decoded
     assert path.ledger.delivered[2, 4] == 1 and path.ledger.bytes_delivered[2, 4] == 3
-    path.sent(2, 4, 3)
+    path.sent(2, [4], 3)
     assert path.arrive(2, 4, valid(2), decoded=Rejected("shape")) is None
     assert path.rejected[4] == Counter({"shape": 1}) and path.energy_j[4] == E
 
@@ -274,13 +275,13 @@ def decode_counter(monkeypatch):
 
     def counting(payload, owner, limits):
         calls.append(owner)
-        return decode_robot_message(payload, owner, limits)
+        return read_robot_message(payload, owner, limits)
 
     def not_this_one(*args):
         raise AssertionError("the local transport must hand its own decode to the receive path")
 
-    monkeypatch.setattr(local, "decode_robot_message", counting)
-    monkeypatch.setattr(receive, "decode_robot_message", not_this_one)
+    monkeypatch.setattr(local, "read_robot_message", counting)
+    monkeypatch.setattr(receive, "read_robot_message", not_this_one)
     return calls
 
 

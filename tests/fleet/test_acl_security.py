@@ -31,8 +31,9 @@ from zenfleet.comm import keys
 from zenfleet.comm.acl import OPERATOR, WORLD, compile_acl, robot_subject, subjects
 from zenfleet.comm.credentials import read_credentials
 from zenfleet.comm.ledger import MessageLedger
-from zenfleet.comm.messages import MessageLimits, RobotMessage, decode_robot_message, encode_robot_message
+from zenfleet.comm.messages import MessageLimits, RobotMessage, decode_robot_message
 from zenfleet.comm.receive import ReceivePath
+from zenfleet.comm.robot_wire import encode_robot_message
 from zenfleet.config import load_config
 from zenfleet.topologies import build_topology, graphs
 
@@ -503,7 +504,7 @@ def test_malformed_and_oversized_payloads_are_delivered_then_rejected_by_the_rec
     for m in first:
         owner = keys.parse(run, m.key).robot
         assert owner == sender
-        path.sent(owner, receiver, len(m.payload))
+        path.sent(owner, [receiver], len(m.payload))
         results.append(path.arrive(owner, receiver, m.payload))
     assert results[:3] == [None, None, None]
     msg = results[3]

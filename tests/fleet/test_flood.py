@@ -16,7 +16,8 @@ import pytest
 from tests.fleet.fleet_helpers import Launch, alive, finish, tick, wait_for
 from zenfleet.comm import keys
 from zenfleet.comm.credentials import read_credentials
-from zenfleet.comm.messages import ActionCommand, RobotMessage, encode_action, encode_robot_message
+from zenfleet.comm.messages import ActionCommand, RobotMessage, encode_action
+from zenfleet.comm.robot_wire import encode_robot_message
 from zenfleet.comm.zenoh_session import Bus, client_config_for
 
 pytestmark = pytest.mark.slow

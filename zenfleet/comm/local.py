@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Callable
 
 import numpy as np
 
-from zenfleet.comm.messages import Rejected, RobotMessage, decode_robot_message
+from zenfleet.comm.messages import Rejected, RobotMessage
 from zenfleet.comm.receive import ReceivePath
+from zenfleet.comm.robot_wire import read_robot_message
 
 # (sender, receiver, message tick) -> the tick it is delivered at (LinkFaults.due_tick)
 DueFn = Callable[[int, int, int], int]
+
+
+_ORDER = operator.itemgetter(1, 2, 3)  # a pending delivery's (message tick, sender, receiver)
 
 
 def next_tick(sender: int, receiver: int, tick: int) -> int:
@@ -40,7 +45,7 @@ class LocalTransport:
         sends nothing)."""
         if not alive[sender]:
             return
-        decoded = decode_robot_message(payload, sender, self.path.limits)
+        decoded = read_robot_message(payload, sender, self.path.limits)
         tick = decoded.tick if isinstance(decoded, RobotMessage) else -1
         receivers = [i for i in self._receivers[sender] if alive[i]]
         self.path.sent(sender, receivers, len(payload))
@@ -51,13 +56,17 @@ class LocalTransport:
     def deliver(self, tick: int, alive: np.ndarray) -> list[list[RobotMessage]]:
         """Messages due by `tick`, by receiver, in (message tick, sender) order."""
         inbox: list[list[RobotMessage]] = [[] for _ in range(len(self.adjacency))]
-        due = sorted((p for p in self._pending if p[0] <= tick), key=lambda p: (p[1], p[2], p[3]))
-        self._pending = [p for p in self._pending if p[0] > tick]
+        due: list = []
+        pending, self._pending = self._pending, []
+        for p in pending:
+            (due if p[0] <= tick else self._pending).append(p)
+        due.sort(key=_ORDER)
+        alive_now, arrive = alive.tolist(), self.path.arrive
         for _, _, sender, receiver, payload, decoded in due:
-            if not alive[receiver]:
+            if not alive_now[receiver]:
                 self.path.lost_in_flight(sender, receiver)
                 continue
-            msg = self.path.arrive(sender, receiver, payload, decoded=decoded)
+            msg = arrive(sender, receiver, payload, decoded=decoded)
             if msg is not None:
                 inbox[receiver].append(msg)
         return inbox

@@ -1,7 +1,8 @@
 """Wire messages, defined once: msgpack maps with a version key, validated after decoding.
 
 Decoders never raise into the caller: a bad payload yields a `Rejected(reason)` that the receiver counts.
-Keys are short because the robot-to-robot message lives under a ~600-byte budget (SPEC, Communication)."""
+Keys are short because the robot-to-robot message lives under a ~600-byte budget (SPEC, Communication). The
+robot message is written by compiled code (robot_wire.py: its layout, the fields in order); it is read here."""
 
 from __future__ import annotations
 
@@ -61,39 +62,6 @@ class RobotMessage:
     values: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int8))
     boxes: tuple[BoxSighting, ...] = ()
     intent: int = -1
-
-
-def encode_robot_message(m: RobotMessage) -> bytes:
-    width = 2 if (len(m.cells) == 0 or int(m.cells.max()) < 65536) else 4
-    return robot_message_head(m.sender, m.tick, m.time_s, m.pose, m.boxes, m.intent, width) + robot_message_cells(
-        m.cells, m.values, width)
-
-
-def robot_message_head(sender: int, tick: int, time_s: float, pose, boxes: tuple[BoxSighting, ...], intent: int,
-                       width: int) -> bytes:
-    """A robot message without its map cells: the map header for all 11 fields and the first 9 of them. Its
-    length fixes how many cells fit the budget (max_cells_within); robot_message_cells completes it."""
-    head = msgpack.packb(
-        {"v": PROTOCOL_VERSION, "t": "msg", "s": sender, "k": tick, "ts": time_s, "p": list(pose), "w": width,
-         "b": [[b.box, b.x_m, b.y_m, b.age_ticks] for b in boxes], "i": intent},
-        use_bin_type=True, use_single_float=True,
-    )
-    return _MAP_OF_11 + head[1:]  # a fixmap of 9 entries becomes one of 11: the cells and values follow
-
-
-_MAP_OF_11 = bytes([0x80 | 11])
-
-
-def robot_message_cells(cells: np.ndarray, values: np.ndarray, width: int) -> bytes:
-    """The last two fields of a robot message: flat cell indices (little-endian, `width` bytes) and int8 values."""
-    raw_cells = np.asarray(cells, dtype="<u2" if width == 2 else "<u4").tobytes()
-    return b"\xa1c" + _bin_header(len(raw_cells)) + raw_cells + b"\xa1q" + _bin_header(len(values)) + np.asarray(
-        values, dtype=np.int8).tobytes()
-
-
-def _bin_header(n: int) -> bytes:
-    """msgpack's header of a bin of n bytes (what packb writes for bytes; n < 65536 here)."""
-    return b"\xc4" + n.to_bytes(1, "big") if n < 256 else b"\xc5" + n.to_bytes(2, "big")
 
 
 @dataclass(frozen=True)
@@ -174,32 +142,6 @@ def _boxes(d: dict, n_boxes: int) -> tuple[BoxSighting, ...]:
 
 
 _NUMBERS = (int, float)
-
-
-def max_cells_within(m: RobotMessage, budget_bytes: int, n_cells: int) -> int:
-    """How many map cells fit in `m` (its other fields as they are) within `budget_bytes`, for a map of
-    `n_cells` cells (2-byte indices up to 65536 cells, else 4)."""
-    width = cell_width(n_cells)
-    head = robot_message_head(m.sender, m.tick, m.time_s, m.pose, m.boxes, m.intent, width)
-    return cells_within(len(head), budget_bytes, width)
-
-
-def cell_width(n_cells: int) -> int:
-    """Bytes per cell index on the wire for a map of n_cells."""
-    return 2 if n_cells <= 65536 else 4
-
-
-def cells_within(head_bytes: int, budget_bytes: int, width: int) -> int:
-    """How many cells a message whose head (robot_message_head) has `head_bytes` can carry within the budget."""
-    base = head_bytes + 8  # two one-letter keys and two empty bins, 2 bytes each
-
-    def size(n: int) -> int:  # each bin header grows from 2 to 3 bytes past 255 bytes of content
-        return base + (width + 1) * n + (1 if width * n > 255 else 0) + (1 if n > 255 else 0)
-
-    n = max(0, (budget_bytes - base) // (width + 1))
-    while n > 0 and size(n) > budget_bytes:
-        n -= 1
-    return n
 
 
 # --- world <-> robot and operator ------------------------------------------------------------------------

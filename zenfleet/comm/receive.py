@@ -8,7 +8,8 @@ from collections.abc import Callable
 import numpy as np
 
 from zenfleet.comm.ledger import MessageLedger
-from zenfleet.comm.messages import MessageLimits, Rejected, RobotMessage, decode_robot_message
+from zenfleet.comm.messages import MessageLimits, Rejected, RobotMessage
+from zenfleet.comm.robot_wire import read_robot_message
 
 # fault hook: (sender, receiver, message tick) -> True to deliver, False to drop. Fault injection plugs in here
 # (zenfleet.fault_injection.links.LinkFaults.delivers).
@@ -33,16 +34,18 @@ class ReceivePath:
         self.link_filter = link_filter
         self.rejected: list[Counter] = [Counter() for _ in range(ledger.n)]
 
-    def sent(self, sender: int, receivers, n_bytes: int) -> None:
-        """One message of n_bytes from `sender` to each of `receivers` (one id, or a list or array of distinct ids)."""
-        self.ledger.sent[sender][receivers] += 1  # the sender's row first: one fancy index, not two
-        self.ledger.bytes_sent[sender][receivers] += n_bytes
+    def sent(self, sender: int, receivers: list[int], n_bytes: int) -> None:
+        """One message of n_bytes from `sender` to each of `receivers` (distinct ids)."""
+        count, size = self.ledger.sent[sender], self.ledger.bytes_sent[sender]
+        for receiver in receivers:  # element by element: a fancy index costs more for the few receivers of a robot
+            count[receiver] += 1
+            size[receiver] += n_bytes
 
     def arrive(self, sender: int, receiver: int, payload: bytes,
                decoded: RobotMessage | Rejected | None = None) -> RobotMessage | None:
         """Pass one payload that `sender` sent to `receiver`; returns the message if delivered. `decoded` may
         supply the decoded payload (decoded once for all receivers, or early to learn its tick)."""
-        result = decode_robot_message(payload, sender, self.limits) if decoded is None else decoded
+        result = read_robot_message(payload, sender, self.limits) if decoded is None else decoded
         if isinstance(result, Rejected):
             self.ledger.dropped_invalid[sender, receiver] += 1
             self.rejected[receiver][result.reason] += 1

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from zenfleet.comm.messages import BoxSighting
 from zenfleet.config.schema import GoalZoneConfig
+from zenfleet.robot_agent import kernels
 
 
 class BoxMemory:
@@ -30,13 +30,8 @@ class BoxMemory:
                 bearing: np.ndarray, tick: np.ndarray) -> None:
         """Own detections of robot rows `rows` (one row of poses, visible, ... each) placed in the arena frame
         from each robot's odometry pose at its tick."""
-        heading = poses[:, 2:3] + bearing
-        x = poses[:, 0:1] + range_m * np.cos(heading)
-        y = poses[:, 1:2] + range_m * np.sin(heading)
-        xy, seen = self.xy[rows], self.seen_tick[rows]
-        xy[visible] = np.stack([x, y], axis=-1)[visible]
-        self.xy[rows] = xy
-        self.seen_tick[rows] = np.where(visible, np.asarray(tick).reshape(-1, 1), seen)
+        kernels.observe_boxes(rows, poses, visible, range_m, bearing, tick, self.xy,
+                              self.seen_tick)
 
     def forget(self, stale: np.ndarray) -> None:
         """Drop the beliefs marked (rows, boxes) stale: a controller found the box missing where it should be."""
@@ -53,9 +48,3 @@ class BoxMemory:
         best = d.argmin(axis=1)
         return np.where(np.isfinite(d[np.arange(len(d)), best]), best, -1)
 
-
-def sightings(seen_tick: list[int], xy: list[list[float]], tick: int) -> tuple[BoxSighting, ...]:
-    """A row's known boxes as told at `tick`, from its seen ticks and positions (Python lists: one row of
-    BoxMemory.seen_tick and .xy)."""
-    return tuple(BoxSighting(k, p[0], p[1], tick - t) for k, (t, p) in enumerate(zip(seen_tick, xy, strict=True))
-                 if t >= 0)

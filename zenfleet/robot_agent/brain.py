@@ -17,20 +17,13 @@ from typing import Protocol
 
 import numpy as np
 
-from zenfleet.comm.messages import (
-    MessageLimits,
-    RobotMessage,
-    cell_width,
-    cells_within,
-    decode_robot_message,
-    robot_message_cells,
-    robot_message_head,
-)
+from zenfleet.comm.messages import PROTOCOL_VERSION, MessageLimits, RobotMessage
+from zenfleet.comm.robot_wire import cell_width, max_message_bytes, read_robot_message
 from zenfleet.config.schema import Config
 from zenfleet.grid import GridSpec, arena_grid
 from zenfleet.robot_agent import kernels
 from zenfleet.robot_agent import observation as ob
-from zenfleet.robot_agent.box_memory import BoxMemory, sightings
+from zenfleet.robot_agent.box_memory import BoxMemory
 from zenfleet.robot_agent.neighbours import NeighbourTable
 from zenfleet.robot_agent.occupancy import OccupancyMaps
 from zenfleet.robot_io import observation_spec as spec
@@ -102,6 +95,11 @@ class RobotBrains:
         self.obs = np.zeros((n_rows, spec.OBS_DIM), dtype=np.float32)
         self._all_rows = np.arange(n_rows)
         self._width = cell_width(self.maps.n_cells)
+        # a tick's messages (rows of bytes, their lengths) and a delta's scratch (cells, values)
+        budget = cfg.comm.budget_bytes
+        self._out = np.zeros((0, max_message_bytes(budget, len(cfg.world.goal_zones))), dtype=np.uint8)
+        self._lengths = np.zeros(n_rows, dtype=np.int64)
+        self._delta = (np.zeros(budget, dtype=np.uint32), np.zeros(budget, dtype=np.int8))
 
     @property
     def odom(self) -> np.ndarray:
@@ -147,8 +145,8 @@ class RobotBrains:
             self.boxes.forget(decision.forget)
         self.history[:, 1:] = self.history[:, :-1]
         self.history[:, 0] = decision.actions
-        rows = (self._all_rows if rows is None else np.asarray(rows)).tolist()
-        return self._compose(rows, np.asarray(decision.intents).tolist())
+        rows = self._all_rows if rows is None else np.asarray(rows, dtype=np.int64)
+        return self._compose(rows, decision.intents)
 
     def view(self) -> RobotView:
         nb = self.neighbours
@@ -211,20 +209,17 @@ class RobotBrains:
             w.robot.forward_speed_mps * step, w.robot.turn_rate_radps * step, w.robot.turn_rate_radps,
             w.episode_steps)
 
-    def _compose(self, rows: list[int], intents: list[int]) -> list[bytes]:
+    def _compose(self, rows: np.ndarray, intents: np.ndarray) -> list[bytes]:
         """The message of each of `rows` this tick: pose estimate, box beliefs, intent and as much of what it
-        newly learned as the byte budget leaves room for (the heads first, then every row's delta at once: a
-        row's head does not depend on its delta)."""
-        # Python numbers of every row at once (one conversion each, not one per row)
-        ticks, ids, odom = self.tick.tolist(), self.ids.tolist(), self.odom.tolist()
-        seen, xy = self.boxes.seen_tick.tolist(), self.boxes.xy.tolist()
-        dt, budget, width = self.cfg.world.ctrl_dt_s, self.cfg.comm.budget_bytes, self._width
-        heads = [robot_message_head(ids[r], ticks[r], ticks[r] * dt, odom[r], sightings(seen[r], xy[r], ticks[r]),
-                                    int(intents[r]), width) for r in rows]
-        deltas = self.maps.take_deltas(rows, [cells_within(len(h), budget, width) for h in heads])
+        newly learned as the byte budget leaves room for (one kernel call for every row)."""
+        if len(self._out) < len(rows):
+            self._out = np.zeros((len(rows), self._out.shape[1]), dtype=np.uint8)
+        kernels.compose_messages(
+            rows, PROTOCOL_VERSION, self.ids, self.tick, self.cfg.world.ctrl_dt_s, self.odom,
+            np.asarray(intents, dtype=np.int64), self.boxes.seen_tick, self.boxes.xy, self._width,
+            self.cfg.comm.budget_bytes, *self.maps.gossip_state(), *self._delta, self._out, self._lengths)
         self.heard_now[rows] = 0
-        return [head + robot_message_cells(cells, values, width) for head, (cells, values) in zip(heads, deltas,
-                                                                                                  strict=True)]
+        return [self._out[k, :n].tobytes() for k, n in enumerate(self._lengths[:len(rows)].tolist())]
 
 
 def _starts(counts: list[int]) -> np.ndarray:
@@ -245,4 +240,4 @@ def warm(cfg: Config) -> None:
                         np.zeros((1, k)))
     brains.perceive([[]], frame)
     payload = brains.respond(Decision(np.array([0]), np.array([-1])))[0]
-    brains.perceive([[decode_robot_message(payload, 0, MessageLimits.of_run(cfg))]], frame)
+    brains.perceive([[read_robot_message(payload, 0, MessageLimits.of_run(cfg))]], frame)

@@ -1,4 +1,4 @@
-"""Compiled (numba) kernels of the robot core's hot loops: scan insertion, gossip merge and delta, classes.
+"""Compiled (numba) kernels of the robot core's hot loops: scan insertion, gossip merge, delta and message, classes.
 
 Each works on robot rows of plain arrays and changes them in place, so a robot process (one row) and the twin
 (B x N rows) run the same machine code. Compiled once into numba's cache (`cache=True`: next to this file, or
@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+from zenfleet.comm.robot_wire import cells_within, write_cells, write_head
 
 Q_MAX = 127  # quantised log-odds on the wire: int8 in [-127, 127] for [-l_max, l_max]
 
@@ -115,6 +117,13 @@ def hear_messages(rows, which, senders, ticks, poses, intents, cell_start, cells
         heard_now[r] += 1
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _round_even(x):
+    """np.rint of a float32 x with |x| < 2**22, in two additions the vectoriser keeps: adding 1.5 * 2**23
+    leaves no fraction bits, so the sum is rounded to an integer, ties to even, as rint rounds."""
+    return (x + np.float32(12582912.0)) - np.float32(12582912.0)
+
+
 @njit(cache=True, nogil=True)
 def take_delta(logodds_row, sent_q_row, threshold, max_cells, l_max, q, change, cells_out, values_out):
     """Cells whose quantised value moved by at least `threshold` since last sent, the largest changes first (ties:
@@ -125,8 +134,8 @@ def take_delta(logodds_row, sent_q_row, threshold, max_cells, l_max, q, change, 
     n_cells = len(logodds_row)
     n_candidates = 0
     th = np.int32(threshold)
-    for cell in range(n_cells):  # branch-free: vectorised
-        v = np.int32(np.rint(logodds_row[cell] * to_q))
+    for cell in range(n_cells):  # branch-free: vectorised (np.rint is not: _round_even is)
+        v = np.int32(_round_even(logodds_row[cell] * to_q))
         d = abs(v - np.int32(sent_q_row[cell]))
         q[cell] = v
         change[cell] = d
@@ -134,12 +143,11 @@ def take_delta(logodds_row, sent_q_row, threshold, max_cells, l_max, q, change, 
     # The cut: every change above `cut` goes, and the first `at_cut` (by index) of those equal to it.
     cut, at_cut = threshold, n_candidates
     if n_candidates > max_cells:
-        # Every cell counted, below the threshold too (no branch), into four histograms by cell index: most
-        # cells share one bin (no change), and one counter would make each add wait for the one before.
-        hist4 = np.zeros((4, 256), dtype=np.int64)
+        hist = np.zeros(256, dtype=np.int64)  # the candidates' changes (few cells: the branch predicts well)
         for cell in range(n_cells):
-            hist4[cell & 3, change[cell]] += 1
-        hist = hist4.sum(axis=0)
+            d = change[cell]
+            if d >= th:
+                hist[d] += 1
         above = 0
         cut = 255
         while above + hist[cut] < max_cells:
@@ -163,13 +171,43 @@ def take_delta(logodds_row, sent_q_row, threshold, max_cells, l_max, q, change, 
 
 
 @njit(cache=True, nogil=True)
-def take_deltas(logodds, sent_q, rows, max_cells, threshold, l_max, q, change, cells_out, values_out, counts):
-    """take_delta of each row rows[k] (distinct) with its own max_cells[k], into cells_out[k] / values_out[k]
-    ((R, at least max(max_cells))); counts[k]: how many."""
+def compose_messages(rows, version, ids, ticks, dt_s, odom, intents, seen_tick, box_xy, width, budget_bytes, logodds,
+                     sent_q, threshold, l_max, q, change, cells, values, out, lengths):
+    """The message of each row rows[k] this tick into out[k] (its length: lengths[k]): the head (robot_wire:
+    pose estimate, box sightings, intent of row r) and then take_delta of as many cells as the budget leaves
+    room for (a head does not depend on its delta). cells / values: scratch of at least the budget's length."""
+    n_boxes = seen_tick.shape[1]
+    box_ids = np.empty(n_boxes, dtype=np.int64)
+    box_x, box_y = np.empty(n_boxes), np.empty(n_boxes)
+    box_age = np.empty(n_boxes, dtype=np.int64)
+    f32 = np.zeros(1, dtype=np.float32)
     for k in range(len(rows)):
         r = rows[k]
-        counts[k] = take_delta(logodds[r], sent_q[r], threshold, max_cells[k], l_max, q, change, cells_out[k],
-                               values_out[k])
+        t = ticks[r]
+        m = 0
+        for b in range(n_boxes):  # the boxes this row knows of, as told now
+            if seen_tick[r, b] >= 0:
+                box_ids[m], box_x[m], box_y[m], box_age[m] = b, box_xy[r, b, 0], box_xy[r, b, 1], t - seen_tick[r, b]
+                m += 1
+        n = write_head(out[k], version, ids[r], t, t * dt_s, odom[r], box_ids, box_x, box_y, box_age, m, intents[r],
+                       width, f32)
+        count = take_delta(logodds[r], sent_q[r], threshold, cells_within(n, budget_bytes, width), l_max, q, change,
+                           cells, values)
+        lengths[k] = write_cells(out[k], n, cells, values, count, width)
+
+
+@njit(cache=True, nogil=True)
+def observe_boxes(rows, poses, visible, range_m, bearing, ticks, box_xy, seen_tick):
+    """Row rows[i]'s own detections (visible[i, b], at range_m and bearing from poses[i]) placed in the arena
+    frame as its beliefs of box b at ticks[i]."""
+    for i in range(len(rows)):
+        r = rows[i]
+        for b in range(visible.shape[1]):
+            if visible[i, b]:
+                heading = poses[i, 2] + bearing[i, b]
+                box_xy[r, b, 0] = poses[i, 0] + range_m[i, b] * math.cos(heading)
+                box_xy[r, b, 1] = poses[i, 1] + range_m[i, b] * math.sin(heading)
+                seen_tick[r, b] = ticks[i]
 
 
 @njit(cache=True, nogil=True, inline="always")

@@ -31,12 +31,11 @@ class OccupancyMaps:
         # What each robot last told its neighbours about each cell (0 = nothing: unknown).
         self.sent_q = np.zeros((n_rows, self.n_cells), dtype=np.int8)
         self._patterns: dict[tuple[int, float], _RayPattern] = {}
-        # the kernels' scratch space and a delta's output buffers
+        # the kernels' scratch space
         self._scratch = [(np.zeros(self.n_cells + 1, dtype=np.float32), np.zeros(0, dtype=np.int32))
                          for _ in range(n_threads)]  # per thread: a scan's delta, a beam's cells
         self._q = np.zeros(self.n_cells, dtype=np.int8)
         self._change = np.zeros(self.n_cells, dtype=np.uint8)
-        self._deltas = (np.zeros((0, 0), dtype=np.uint32), np.zeros((0, 0), dtype=np.int8), np.zeros(0, np.int64))
         # share_threshold in quantised steps (at least one)
         self._share_q = max(1, int(np.ceil(cfg.share_threshold * Q_MAX / cfg.l_max)))
 
@@ -116,30 +115,20 @@ class OccupancyMaps:
 
     # --- gossip ----------------------------------------------------------------------------------------
 
-    def take_deltas(self, rows: list[int], max_cells: list[int]) -> list[tuple[np.ndarray, np.ndarray]]:
-        """take_delta of each of `rows` (distinct), with its own max_cells: (cells, values) views of buffers that
-        the next call overwrites (for a caller that uses them at once). One kernel call."""
-        n = len(rows)
-        width = max(max_cells, default=0)
-        if self._deltas[0].shape[0] < n or self._deltas[0].shape[1] < width:
-            shape = (max(n, self._deltas[0].shape[0]), max(width, self._deltas[0].shape[1]))
-            self._deltas = (np.zeros(shape, dtype=np.uint32), np.zeros(shape, dtype=np.int8),
-                            np.zeros(shape[0], dtype=np.int64))
-        cells, values, counts = self._deltas
-        rows_a, max_a = np.asarray(rows, dtype=np.int64), np.asarray(max_cells, dtype=np.int64)
-
-        # On one thread: on two (160 rows) it saved 1.7 ms and cost the world's next step 4 ms (both cores'
-        # caches filled with maps, measured), unlike scan insertion, which pays.
-        kernels.take_deltas(self.logodds, self.sent_q, rows_a, max_a, self._share_q, self.cfg.l_max, self._q,
-                            self._change, cells, values, counts)
-        return [(cells[k, :c], values[k, :c]) for k, c in enumerate(counts[:n].tolist())]
-
     def take_delta(self, row: int, max_cells: int) -> tuple[np.ndarray, np.ndarray]:
         """The cells worth telling neighbours: those whose value moved by at least share_threshold since this
         robot last sent them (from its own scans or adopted from others), largest change first (ties: lower
-        index), at most `max_cells`, in index order. They count as sent; the rest wait for later messages."""
-        cells, values = self.take_deltas([row], [max_cells])[0]
-        return cells.copy(), values.copy()
+        index), at most `max_cells`, in index order. They count as sent; the rest wait for later messages.
+        (A robot's message takes its delta inside kernels.compose_messages, from gossip_state.)"""
+        cells, values = np.zeros(max_cells, dtype=np.uint32), np.zeros(max_cells, dtype=np.int8)
+        n = kernels.take_delta(self.logodds[row], self.sent_q[row], self._share_q, max_cells, self.cfg.l_max,
+                               self._q, self._change, cells, values)
+        return cells[:n], values[:n]
+
+    def gossip_state(self) -> tuple:
+        """What kernels.take_delta reads and changes, after its row arguments: (logodds, sent_q, threshold in
+        quantised steps, l_max, and its two scratch arrays)."""
+        return self.logodds, self.sent_q, self._share_q, self.cfg.l_max, self._q, self._change
 
     def merge(self, row: int, cells: np.ndarray, values_q: np.ndarray) -> int:
         """Adopt a neighbour's value wherever it is more confident than this robot's own (|L| larger). No

@@ -28,12 +28,12 @@ from zenfleet.comm.messages import (
     RobotMessage,
     RobotReport,
     SensorBundle,
-    decode_robot_message,
     decode_sensors,
     encode_action,
     encode_report,
 )
 from zenfleet.comm.receive import ReceivePath
+from zenfleet.comm.robot_wire import read_robot_message
 from zenfleet.comm.zenoh_session import LINK_RACE_S, Bus, client_config_for
 from zenfleet.config import Config, ConfigError, load_config
 from zenfleet.fault_injection.links import LinkFaults
@@ -171,7 +171,7 @@ class RobotProcess:
             return
         if key.kind == "comm" and key.robot in self.sender_set:
             sender = key.robot
-            decoded = decode_robot_message(m.payload, sender, self.limits)
+            decoded = read_robot_message(m.payload, sender, self.limits)
             if isinstance(decoded, Rejected):
                 # Counted on arrival: a payload that cannot be read cannot say which tick it belongs to.
                 self.path.arrive(sender, self.i, m.payload, decoded=decoded)

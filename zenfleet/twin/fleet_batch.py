@@ -122,8 +122,7 @@ class FleetBatch:
                 self.drop(b, gone)
             self.base_adjacency[b] = self.adjacency[b]
         self._perceive([[] for _ in range(len(ids) * self.n)], frame, ids)  # the other fleets go on as they were
-        for b in ids:
-            self._terms[b] = self._current_terms(b)
+        self._terms[ids] = self._terms_now(ids)
         return self.obs
 
     def step(self, actions: np.ndarray, intents: np.ndarray | None = None,
@@ -154,7 +153,7 @@ class FleetBatch:
             inbox.extend(self.transports[b].deliver(int(self.world.tick[b]), self.alive[b]))
         self._perceive(inbox, result.sensors)  # the first half of the next step
         self.profile["robot_core_s"] += time.perf_counter() - t0
-        terms = np.stack([self._current_terms(b) for b in range(self.n_envs)])
+        terms = self._terms_now(range(self.n_envs))
         w = self.cfg.score
         parts = (terms - self._terms) * np.array([w.w_trans, w.w_map, -w.w_energy])
         self._terms = terms
@@ -225,11 +224,18 @@ class FleetBatch:
         """(N,) each robot's map accuracy in [0, 1] (metrics.map_accuracy of its classes, counted in one pass)."""
         return self.brains.maps.agreeing(self.rows(b), self._truth) / self._truth.size
 
-    def _current_terms(self, b: int) -> np.ndarray:
-        """The score's terms of fleet b now: boxes delivered, mean map accuracy of live robots (%), energy (J)."""
-        alive = self.alive[b]
-        acc = self.map_accuracy(b)[alive].mean() * 100 if alive.any() else 0.0
-        return np.array([float(self.world.delivered()[b].sum()), acc, float(self.paths[b].energy_j.sum())])
+    def _terms_now(self, fleets: Sequence[int]) -> np.ndarray:
+        """(len(fleets), 3) the score's terms of each of `fleets` now: boxes delivered, mean map accuracy of live
+        robots (%), energy (J). Every row's accuracy is counted in one kernel call (a call per fleet cost more
+        than the counting)."""
+        acc = (self.brains.maps.agreeing(slice(None), self._truth) / self._truth.size).reshape(self.n_envs, self.n)
+        delivered = self.world.delivered()
+        out = np.zeros((len(fleets), 3))
+        for k, b in enumerate(fleets):
+            alive = self.alive[b]
+            out[k] = (float(delivered[b].sum()), acc[b][alive].mean() * 100 if alive.any() else 0.0,
+                      float(self.paths[b].energy_j.sum()))
+        return out
 
     def score_terms(self, b: int) -> tuple[float, float, float]:
         """(boxes delivered, mean map accuracy %, energy J) of fleet b after its last step."""
