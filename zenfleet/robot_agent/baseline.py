@@ -63,15 +63,21 @@ class BaselineController:
         n = len(view.ids)
         actions = np.full(n, int(Action.STOP))
         self._stale = np.zeros(view.box_seen_tick.shape, dtype=bool)
-        self._claims_now: dict[int, list[list[int]]] = {}  # per row, this tick's (read twice)
+        # Python numbers of what is read element by element (one conversion each, not one per read)
+        self._box_xy, self._nb_pose = view.box_xy.tolist(), view.neighbour_pose.tolist()
+        self._claims_now = self._all_claims(view)
+        lidar = view.lidar_m
+        self._front_min = lidar[:, self._front].min(axis=1).tolist()
+        self._left_mean = lidar[:, self._left].mean(axis=1).tolist()
+        self._right_mean = lidar[:, self._right].mean(axis=1).tolist()
         for r in range(n):
-            actions[r] = self._act_one(r, view, view.lidar_m[r], view.box_visible[r], view.box_in_goal[r],
+            actions[r] = self._act_one(r, view, view.box_visible[r], view.box_in_goal[r],
                                        uniforms[r])
         return Decision(actions, self.target.copy(), self._stale)
 
     # --- per robot -------------------------------------------------------------------------------------
 
-    def _act_one(self, r, view, lidar, visible, in_goal, u) -> int:
+    def _act_one(self, r, view, visible, in_goal, u) -> int:
         tick = int(view.tick[r])
         pose = view.pose[r]
         if self.backoff[r] > 0:
@@ -85,9 +91,9 @@ class BaselineController:
             return int(Action.REVERSE)
         self._choose_target(r, view, pose, visible, in_goal, tick)
         if self.target[r] >= 0:
-            return self._push(r, view, pose, lidar)
+            return self._push(r, view, pose)
         self.pushing[r] = False
-        return self._explore(r, view, pose, lidar, tick, u)
+        return self._explore(r, view, pose, tick, u)
 
     def _stuck(self, r, pose, tick) -> bool:
         """No progress (position or heading) for STUCK_TICKS while trying to move."""
@@ -100,32 +106,32 @@ class BaselineController:
         return tick - self.progress_tick[r] > STUCK_TICKS
 
     def _choose_target(self, r, view, pose, visible, in_goal, tick) -> None:
-        box_xy = view.box_xy
+        box_xy, px, py = self._box_xy[r], float(pose[0]), float(pose[1])
         known = view.box_seen_tick[r] >= 0
-        k = self.target[r]
+        k = int(self.target[r])
         if k >= 0:
-            d = math.hypot(box_xy[r, k, 0] - pose[0], box_xy[r, k, 1] - pose[1])
-            goal = view.goal_xy[k]
-            near_goal = math.hypot(box_xy[r, k, 0] - goal[0], box_xy[r, k, 1] - goal[1]) < GOAL_DEPTH_M
+            (bx, by), goal = box_xy[k], view.goal_xy[k]
+            d = math.hypot(bx - px, by - py)
+            near_goal = math.hypot(bx - goal[0], by - goal[1]) < GOAL_DEPTH_M
             if not known[k] or near_goal:
                 if near_goal and self.pushing[r]:
                     self.backoff[r] = 3  # leave the delivered box where it is
                 self._release(r)
-            elif d < FORGET_BOX_M and not visible[k] and abs(self._bearing(pose, box_xy[r, k])) < 0.6:
+            elif d < FORGET_BOX_M and not visible[k] and abs(self._bearing(pose, box_xy[k])) < 0.6:
                 self._stale[r, k] = True  # it should be right ahead and is not: the belief is stale
                 self._release(r)
         claims = self._claims(r, view)
-        k = self.target[r]
+        k = int(self.target[r])
         if k >= 0:
-            mine = math.hypot(box_xy[r, k, 0] - pose[0], box_xy[r, k, 1] - pose[1])
-            closer = [j for j in claims[k] if math.hypot(box_xy[r, k, 0] - view.neighbour_pose[r, j, 0],
-                                                            box_xy[r, k, 1] - view.neighbour_pose[r, j, 1]) < mine]
+            (bx, by), nb = box_xy[k], self._nb_pose[r]
+            mine = math.hypot(bx - px, by - py)
+            closer = [j for j in claims[k] if math.hypot(bx - nb[j][0], by - nb[j][1]) < mine]
             if len(closer) >= MAX_PUSHERS:
                 self._release(r)
         if self.target[r] < 0:
-            free = [k for k in np.flatnonzero(known & ~in_goal) if len(claims[k]) < MAX_PUSHERS]
+            free = [k for k in np.flatnonzero(known & ~in_goal).tolist() if len(claims[k]) < MAX_PUSHERS]
             if free:
-                dists = [math.hypot(box_xy[r, k, 0] - pose[0], box_xy[r, k, 1] - pose[1]) for k in free]
+                dists = [math.hypot(box_xy[k][0] - px, box_xy[k][1] - py) for k in free]
                 self.target[r] = free[int(np.argmin(dists))]
                 self.pushing[r] = False
 
@@ -134,18 +140,24 @@ class BaselineController:
         self.pushing[r] = False
 
     def _claims(self, r, view) -> list[list[int]]:
-        """Per box, the neighbours heard recently that say they work on it."""
-        out = self._claims_now.get(r)
-        if out is None:
-            intent = view.neighbour_intent[r]
-            out = self._claims_now[r] = [[] for _ in range(view.box_xy.shape[1])]
-            for j in np.flatnonzero(view.neighbour_recent[r] & (intent >= 0)).tolist():
-                out[int(intent[j])].append(j)
+        """Per box, the neighbours heard recently that say they work on it (row r's, this tick)."""
+        return self._claims_now[r]
+
+    @staticmethod
+    def _all_claims(view) -> list[list[list[int]]]:
+        """_claims of every row."""
+        out = []
+        for recent, intent in zip(view.neighbour_recent.tolist(), view.neighbour_intent.tolist(), strict=True):
+            row: list[list[int]] = [[] for _ in range(view.box_xy.shape[1])]
+            for j, (heard, k) in enumerate(zip(recent, intent, strict=True)):
+                if heard and k >= 0:
+                    row[k].append(j)
+            out.append(row)
         return out
 
-    def _push(self, r, view, pose, lidar) -> int:
+    def _push(self, r, view, pose) -> int:
         k = self.target[r]
-        bx, by = view.box_xy[r, k].tolist()
+        bx, by = self._box_xy[r][k]
         gx, gy = view.goal_xy[k].tolist()
         norm = max(math.hypot(gx - bx, gy - by), 1e-6)
         ux, uy = (gx - bx) / norm, (gy - by) / norm  # towards the goal
@@ -182,7 +194,7 @@ class BaselineController:
             side = 1.0 if across >= 0 else -1.0
             off = self.half_diag + self.radius + 0.25
             waypoint = np.array([bx + nx * side * off - ux * 0.2, by + ny * side * off - uy * 0.2])
-        return self._steer(pose, waypoint, lidar, ignore=(box, self.half_diag + 0.1))
+        return self._steer(r, pose, waypoint, ignore=(box, self.half_diag + 0.1))
 
     def _slot(self, r, view, k) -> float:
         """Lateral offset behind the box: 0 alone, +-0.12 m (by robot id) when another robot pushes it too."""
@@ -192,13 +204,13 @@ class BaselineController:
         me = int(view.ids[r])
         return 0.12 if me < min(others) else -0.12
 
-    def _explore(self, r, view, pose, lidar, tick, u) -> int:
+    def _explore(self, r, view, pose, tick, u) -> int:
         goal = self.explore_goal[r]
         reached = not np.isnan(goal[0]) and np.hypot(*(goal - pose[:2])) < 0.4
         if np.isnan(goal[0]) or reached or tick >= self.replan_at[r]:
             self.explore_goal[r] = self._frontier(r, view, pose, u)
             self.replan_at[r] = tick + REPLAN_TICKS
-        return self._steer(pose, self.explore_goal[r], lidar)
+        return self._steer(r, pose, self.explore_goal[r])
 
     def _frontier(self, r, view, pose, u) -> np.ndarray:
         g = view.grid
@@ -226,19 +238,18 @@ class BaselineController:
     def _bearing(self, pose, xy) -> float:
         return _wrap(math.atan2(xy[1] - pose[1], xy[0] - pose[0]) - pose[2])
 
-    def _steer(self, pose, waypoint, lidar, ignore=None) -> int:
-        """Turn towards the waypoint, drive when facing it; turn away from obstacles close ahead (except the
-        disc `ignore` = (centre, radius): the box being approached)."""
+    def _steer(self, r, pose, waypoint, ignore=None) -> int:
+        """Turn row r towards the waypoint, drive when facing it; turn away from obstacles close ahead (except
+        the disc `ignore` = (centre, radius): the box being approached)."""
         err = self._bearing(pose, waypoint)
-        front = lidar[self._front].min()
+        front = self._front_min[r]
         blocked = front < AVOID_M
         if blocked and ignore is not None:
             centre, radius = ignore
             d = math.hypot(centre[0] - pose[0], centre[1] - pose[1])
             blocked = not (abs(self._bearing(pose, centre)) < 0.6 and d < front + radius + 0.2)
         if blocked and abs(err) < math.pi / 2:
-            return int(Action.TURN_LEFT if lidar[self._left].mean() >= lidar[self._right].mean()
-                       else Action.TURN_RIGHT)
+            return int(Action.TURN_LEFT if self._left_mean[r] >= self._right_mean[r] else Action.TURN_RIGHT)
         if abs(err) > HEADING_TOL_RAD:
             return int(Action.TURN_LEFT if err > 0 else Action.TURN_RIGHT)
         return int(Action.FORWARD) if not blocked else int(Action.TURN_LEFT)

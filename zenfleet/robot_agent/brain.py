@@ -178,18 +178,26 @@ class RobotBrains:
                 which.append(k)
         if not msgs:
             return
-        # flat lists first: numpy builds an array from a flat list of numbers far faster than from tuples
-        box = np.array([v for m in msgs for b in m.boxes for v in b], dtype=np.float64).reshape(-1, 4)
+        # one pass over the messages into flat lists: numpy builds an array from a flat list of numbers far
+        # faster than from tuples
+        heads: list[int] = []  # per message: sender, tick, intent, cell count, sighting count
+        poses: list[float] = []
+        boxes: list[float] = []
+        for m in msgs:
+            heads += (m.sender, m.tick, m.intent, len(m.cells), len(m.boxes))
+            poses += m.pose
+            for sighting in m.boxes:
+                boxes += sighting
+        head = np.array(heads, dtype=np.int64).reshape(-1, 5)
+        box = np.array(boxes, dtype=np.float64).reshape(-1, 4)
         kernels.hear_messages(
-            np.array(heard_rows, dtype=np.int64), np.array(which, dtype=np.int64),
-            np.array([m.sender for m in msgs], dtype=np.int64), np.array([m.tick for m in msgs], dtype=np.int64),
-            np.array([v for m in msgs for v in m.pose], dtype=np.float64).reshape(-1, 3),
-            np.array([m.intent for m in msgs], dtype=np.int64), _starts([len(m.cells) for m in msgs]),
+            np.array(heard_rows, dtype=np.int64), np.array(which, dtype=np.int64), head[:, 0], head[:, 1],
+            np.array(poses, dtype=np.float64).reshape(-1, 3), head[:, 2], _starts(head[:, 3]),
             np.concatenate([m.cells for m in msgs]).astype(np.uint32, copy=False),
-            np.concatenate([m.values for m in msgs]).astype(np.int8, copy=False),
-            _starts([len(m.boxes) for m in msgs]), box[:, 0].astype(np.int64), box[:, 1].copy(), box[:, 2].copy(),
-            box[:, 3].astype(np.int64), self.maps.logodds, self.cfg.mapping.l_max, self.neighbours.pose,
-            self.neighbours.heard_tick, self.neighbours.intent, self.boxes.xy, self.boxes.seen_tick, self.heard_now)
+            np.concatenate([m.values for m in msgs]).astype(np.int8, copy=False), _starts(head[:, 4]),
+            box[:, 0].astype(np.int64), box[:, 1], box[:, 2], box[:, 3].astype(np.int64), self.maps.logodds,
+            self.cfg.mapping.l_max, self.neighbours.pose, self.neighbours.heard_tick, self.neighbours.intent,
+            self.boxes.xy, self.boxes.seen_tick, self.heard_now)
 
     def _hold(self, frame: SensorFrame, rows: np.ndarray) -> None:
         """Keep these rows' readings and their tick."""
@@ -222,7 +230,7 @@ class RobotBrains:
         return [self._out[k, :n].tobytes() for k, n in enumerate(self._lengths[:len(rows)].tolist())]
 
 
-def _starts(counts: list[int]) -> np.ndarray:
+def _starts(counts: np.ndarray) -> np.ndarray:
     """(len + 1,) offsets of consecutive runs of these lengths."""
     out = np.zeros(len(counts) + 1, dtype=np.int64)
     np.cumsum(counts, out=out[1:])
