@@ -13,6 +13,7 @@ from zenfleet.policy.network import init_policy
 from zenfleet.training.ppo import (
     Batch,
     condition_seed,
+    flush_subnormals,
     gae,
     init_critic,
     lr_factor,
@@ -122,3 +123,27 @@ def test_an_update_moves_the_policy_towards_advantaged_actions():
     after = torch.softmax(policy(torch.from_numpy(obs)), -1)[..., 0].mean()
     assert after > before
     assert stats["minibatches"] == 4 * math.ceil(m / (40 // n)) and stats["approx_kl"] >= 0
+
+
+def test_flushing_subnormal_adam_moments_zeroes_only_them_and_leaves_the_parameters_unchanged():
+    tiny = torch.finfo(torch.float32).tiny
+    flushed, kept = (torch.nn.Parameter(torch.tensor([0.5, -0.25, 0.125, 1.0, -2.0])) for _ in range(2))
+    opts = [torch.optim.Adam([w], lr=1e-3, fused=True) for w in (flushed, kept)]
+    for w, opt in zip((flushed, kept), opts, strict=True):
+        w.grad = torch.ones(5)
+        opt.step()
+        # subnormals of both signs (4 ulps: where a dead unit's exp_avg sticks), the smallest normal, a zero
+        opt.state[w]["exp_avg"].copy_(torch.tensor([4 * 2.0**-149, -3e-39, tiny, -tiny, 0.0]))
+        opt.state[w]["exp_avg_sq"].copy_(torch.tensor([1e-40, 1e-20, 1e-39, tiny, 0.0]))
+    flush_subnormals(opts[0])
+    state = opts[0].state[flushed]
+    assert state["exp_avg"].tolist() == [0.0, 0.0, tiny, -tiny, 0.0]
+    assert state["exp_avg_sq"].tolist() == pytest.approx([0.0, 1e-20, 0.0, tiny, 0.0], abs=0, rel=1e-6)
+    for _ in range(5):  # a dead unit: no gradient, then one that fires again
+        for w, opt in zip((flushed, kept), opts, strict=True):
+            w.grad = torch.zeros(5)
+            opt.step()
+    for w, opt in zip((flushed, kept), opts, strict=True):
+        w.grad = torch.full((5,), 1e-3)
+        opt.step()
+    assert torch.equal(flushed, kept)

@@ -119,6 +119,25 @@ def make_optimizer(policy: nn.Module, critic: nn.Module, cfg: TrainConfig) -> to
                             betas=(cfg.adam_beta1, cfg.adam_beta2), eps=cfg.adam_eps, fused=True)
 
 
+# float32's largest subnormal: hardshrink(x, it) zeroes exactly the subnormals and keeps every normal float.
+_LARGEST_SUBNORMAL = float(np.nextafter(np.finfo(np.float32).tiny, np.float32(0)))
+
+
+def flush_subnormals(opt: torch.optim.Optimizer) -> None:
+    """Zero the subnormal floats (|x| < 1.2e-38) in Adam's moment estimates, as a flush-to-zero CPU would.
+
+    A critic unit that stops firing gets exactly-zero gradients, so its exp_avg decays by beta1 per step
+    into the subnormals and sticks there (4 ulps times 0.9 rounds back to 4 ulps). Arithmetic on subnormals
+    takes the CPU's slow path (x86 does not flush them by default): six updates into a run, 3/4 of exp_avg
+    was stuck at 4 ulps, opt.step cost 4 ms instead of 0.5 and the update 2-3x its fresh cost. What they add
+    to a parameter step, lr * m / (sqrt(v) + eps) < 1e-33, is below any weight's rounding, and to a moment
+    below its rounding once the unit fires again: the parameters stay bit-identical."""
+    for state in opt.state.values():
+        for key in ("exp_avg", "exp_avg_sq", "max_exp_avg_sq"):
+            if key in state:
+                torch.hardshrink(state[key], _LARGEST_SUBNORMAL, out=state[key])
+
+
 def update(policy: nn.Module, critic: nn.Module, opt: torch.optim.Optimizer, batch: Batch, cfg: TrainConfig,
            rng: np.random.Generator) -> dict:
     """cfg.epochs passes over the batch in minibatches of cfg.minibatch agent samples (whole fleet steps:
@@ -131,24 +150,27 @@ def update(policy: nn.Module, critic: nn.Module, opt: torch.optim.Optimizer, bat
     t = {name: torch.as_tensor(getattr(batch, name)) for name in ("obs", "actions", "logp", "mask", "states",
                                                                    "returns")}
     t["mask"] = t["mask"].float()
-    t_adv = torch.as_tensor(adv, dtype=torch.float32)
+    t["adv"] = torch.as_tensor(adv, dtype=torch.float32)
+    params = [*policy.parameters(), *critic.parameters()]
     stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clipfrac": 0.0}
     count = 0
     for _ in range(cfg.epochs):
-        order = rng.permutation(m)
+        flush_subnormals(opt)  # 0.2 ms; once an epoch, so none stays subnormal longer than an epoch
+        order = torch.from_numpy(rng.permutation(m))
         for start in range(0, m, per_mb):
-            idx = torch.as_tensor(order[start:start + per_mb])
-            logits = policy(t["obs"][idx])
+            idx = order[start:start + per_mb]
+            mb = {name: x.index_select(0, idx) for name, x in t.items()}
+            logits = policy(mb["obs"])
             logp_all = torch.log_softmax(logits, dim=-1)
-            new_logp = logp_all.gather(-1, t["actions"][idx].unsqueeze(-1)).squeeze(-1)
-            mask = t["mask"][idx]
-            pg, info = policy_loss(new_logp, t["logp"][idx], t_adv[idx].unsqueeze(-1), mask, cfg.clip)
+            new_logp = logp_all.gather(-1, mb["actions"].unsqueeze(-1)).squeeze(-1)
+            mask = mb["mask"]
+            pg, info = policy_loss(new_logp, mb["logp"], mb["adv"].unsqueeze(-1), mask, cfg.clip)
             entropy = (-(logp_all.exp() * logp_all).sum(-1) * mask).sum() / mask.sum().clamp(min=1.0)
-            v = value_loss(critic(t["states"][idx]), t["returns"][idx])
+            v = value_loss(critic(mb["states"]), mb["returns"])
             loss = pg - cfg.entropy_coef * entropy + cfg.value_coef * v
             opt.zero_grad()
             loss.backward()
-            nn.utils.clip_grad_norm_([*policy.parameters(), *critic.parameters()], cfg.max_grad_norm)
+            nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
             opt.step()
             stats["policy_loss"] += pg.item()
             stats["value_loss"] += v.item()
