@@ -1,6 +1,6 @@
 """Training speed: env and agent steps/s of PPO (rollouts of B = 16 twin fleets plus updates) at H = 128, and
 the cost of an update for H = 32 ... 4096. Prints one JSON object (the keys in KEYS).
-Usage: python bench/train_throughput.py [--updates 3] [--hidden-max 4096] [--quick]
+Usage: python bench/train_throughput.py [--updates 8] [--hidden-max 4096] [--quick]
 """
 
 from __future__ import annotations
@@ -86,7 +86,8 @@ def update_cost(hidden: int, minibatches: int) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--updates", type=int, default=3)
+    parser.add_argument("--updates", type=int, default=8, help="collect + update rounds (a few in, the cost of an "
+                        "update settles: it grew over the first rounds while Adam's moments went subnormal)")
     parser.add_argument("--hidden-max", type=int, default=4096)
     parser.add_argument("--envs", type=int, help="fleets per rollout (default: train.n_envs)")
     parser.add_argument("--rollout-steps", type=int, help="steps per fleet between updates (default: train's)")
