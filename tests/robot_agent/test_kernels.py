@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import importlib
+import types
+
 import numpy as np
 import pytest
+from numba.core.registry import CPUDispatcher as Dispatcher
 
 from zenfleet.config import load_config
 from zenfleet.grid import arena_grid
@@ -154,3 +158,32 @@ def test_agreement_counts_equal_the_map_accuracy_of_the_class_maps(maps_pair):
     truth = truth_classes(truth_grid)
     expected = map_accuracy(fast.classes(), truth_grid)
     assert (fast.agreeing(slice(None), truth) / truth.size == expected).all()
+
+
+# --- numba's cache -----------------------------------------------------------------------------------------
+
+KERNEL_MODULES = ("zenfleet.robot_agent.kernels", "zenfleet.robot_agent.observation", "zenfleet.comm.robot_wire",
+                  "zenfleet.world_server.raycast")
+
+
+def _compiled_callees(dispatcher) -> set:
+    """The compiled functions a compiled function names (its globals that are numba dispatchers)."""
+    names, stack = set(), [dispatcher.py_func.__code__]
+    while stack:
+        code = stack.pop()
+        names.update(code.co_names)
+        stack.extend(c for c in code.co_consts if isinstance(c, types.CodeType))
+    found = (dispatcher.py_func.__globals__.get(name) for name in names)
+    return {f for f in found if isinstance(f, Dispatcher)}
+
+
+@pytest.mark.parametrize("name", KERNEL_MODULES)
+def test_cached_kernels_call_compiled_code_of_their_own_file_only(name):
+    """numba's cache is keyed on the calling function's own file: a kernel that called compiled code of another
+    file would keep running that code's old version from the cache after it changed."""
+    module = importlib.import_module(name)
+    kernels_here = [f for f in vars(module).values() if isinstance(f, Dispatcher) and f.py_func.__module__ == name]
+    assert kernels_here
+    for kernel in kernels_here:
+        for callee in _compiled_callees(kernel):
+            assert callee.py_func.__module__ == name, (kernel.py_func.__name__, callee.py_func.__qualname__)

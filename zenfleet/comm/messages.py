@@ -2,7 +2,8 @@
 
 Decoders never raise into the caller: a bad payload yields a `Rejected(reason)` that the receiver counts.
 Keys are short because the robot-to-robot message lives under a ~600-byte budget (SPEC, Communication). The
-robot message is written by compiled code (robot_wire.py: its layout, the fields in order); it is read here."""
+robot message is written by compiled code (robot_wire.py: its layout, the fields in order), which also reads
+that layout; what is valid, and why a payload is not, is decided here (decode_robot_message)."""
 
 from __future__ import annotations
 
@@ -18,6 +19,8 @@ import numpy as np
 from zenfleet.robot_io.actions import N_ACTIONS
 
 PROTOCOL_VERSION = 1
+MAX_TICK = 2**40  # the largest tick any message may carry
+CELL_DTYPES = {2: np.dtype("<u2"), 4: np.dtype("<u4")}  # cell index bytes on the wire ("w")
 
 # Rejection reasons (the counters' keys).
 REASONS = ("too_large", "malformed", "version", "kind", "missing_field", "unknown_field", "type", "shape",
@@ -95,7 +98,7 @@ def decode_robot_message(payload: bytes, owner: int, limits: MessageLimits) -> R
     try:
         d = _unpack(payload, limits.max_bytes, "msg", _MSG_KEYS)
         sender = _int(d, "s", 0, limits.n_robots - 1)
-        tick = _int(d, "k", 0, 2**40)
+        tick = _int(d, "k", 0, MAX_TICK)
         time_s = _float(d, "ts")
         pose = _floats(d, "p", 3)
         width = _int(d, "w", 2, 4)
@@ -104,7 +107,7 @@ def decode_robot_message(payload: bytes, owner: int, limits: MessageLimits) -> R
         raw_cells, raw_values = _bytes(d, "c"), _bytes(d, "q")
         if len(raw_cells) != width * len(raw_values):
             raise _Invalid("shape", "cell indices and values differ in count")
-        cells = np.frombuffer(raw_cells, dtype=_CELL_DTYPES[width]).astype(np.uint32)
+        cells = np.frombuffer(raw_cells, dtype=CELL_DTYPES[width]).astype(np.uint32)
         if raw_values and np.maximum.reduce(cells) >= limits.n_cells:  # (ndarray.max's wrapper costs a third more)
             raise _Invalid("out_of_range", "cell index outside the map")
         values = np.frombuffer(raw_values, dtype=np.int8).copy()
@@ -117,7 +120,6 @@ def decode_robot_message(payload: bytes, owner: int, limits: MessageLimits) -> R
     return RobotMessage(sender, tick, time_s, pose, cells, values, boxes, intent)
 
 
-_CELL_DTYPES = {2: np.dtype("<u2"), 4: np.dtype("<u4")}  # cell index bytes on the wire ("w")
 
 
 def _boxes(d: dict, n_boxes: int) -> tuple[BoxSighting, ...]:
@@ -161,7 +163,7 @@ def decode_action(payload: bytes, owner: int, n_robots: int) -> ActionCommand | 
     try:
         d = _unpack(payload, 256, "action", _ACTION_KEYS)
         robot = _int(d, "r", 0, n_robots - 1)
-        cmd = ActionCommand(robot, _int(d, "k", 0, 2**40), _int(d, "a", 0, N_ACTIONS - 1))
+        cmd = ActionCommand(robot, _int(d, "k", 0, MAX_TICK), _int(d, "a", 0, N_ACTIONS - 1))
     except _Invalid as exc:
         return Rejected(exc.reason, exc.detail)
     return cmd if robot == owner else Rejected("spoofed", f"robot {robot} on robot {owner}'s key")
@@ -234,7 +236,7 @@ def decode_sensors(payload: bytes, owner: int, n_beams: int, n_boxes: int) -> Se
         visible = np.frombuffer(_bytes(d, "bv"), dtype=np.uint8)
         if len(visible) != n_boxes or visible.max(initial=0) > 1:
             raise _Invalid("shape", "bv")
-        bundle = SensorBundle(robot, _int(d, "k", 0, 2**40), _float(d, "ts"), arrays["lidar_m"],
+        bundle = SensorBundle(robot, _int(d, "k", 0, MAX_TICK), _float(d, "ts"), arrays["lidar_m"],
                               arrays["odom_pose"], arrays["odom_delta"], _float(d, "g"), arrays["accel_mps2"],
                               visible.astype(bool), arrays["box_range_m"], arrays["box_bearing_rad"], d["f"],
                               tuple(acted))
@@ -274,7 +276,7 @@ def decode_report(payload: bytes, owner: int, n_robots: int, n_cells: int) -> Ro
     try:
         d = _unpack(payload, report_max_bytes(n_robots, n_cells), "report", _REPORT_KEYS)
         robot = _int(d, "r", 0, n_robots - 1)
-        tick = _int(d, "k", 0, 2**40)
+        tick = _int(d, "k", 0, MAX_TICK)
         raw_map, raw_rc, raw_sn = _bytes(d, "m"), _bytes(d, "rc"), _bytes(d, "sn")
         if len(raw_map) != 4 * n_cells or len(raw_rc) != 32 * n_robots or len(raw_sn) != 16 * n_robots:
             raise _Invalid("shape", "report arrays")

@@ -4,9 +4,11 @@ A robot message is a msgpack map of 11 entries, in this order: v (version), t ("
 ts (time, float32), p (pose, 3 float32), w (cell index width, 2 or 4), b (box sightings: [box, x, y, age],
 x and y float32), i (intent), c (cell indices, little-endian, w bytes each) and q (int8 values). Numbers take
 msgpack's shortest form, exactly as msgpack.packb(..., use_single_float=True) writes them (the tests hold it
-to that), so any msgpack reader decodes them; read_robot_message reads that layout, and hands anything else
-to messages.decode_robot_message, which defines what is valid and why not. Kept apart from messages.py so
-that processes that never see a robot message (the world, the router, the operator's CLI) never import numba."""
+to that; integers are int64, and a finite float beyond float32's range is written as inf, which receivers
+reject, where msgpack would raise), so any msgpack reader decodes them. read_robot_message reads that layout
+and hands anything else to messages.decode_robot_message, which defines what is valid and why not. Kept apart
+from messages.py so that processes that never see a robot message (the world, the router, the operator's
+CLI) never import numba."""
 
 from __future__ import annotations
 
@@ -16,6 +18,8 @@ import numpy as np
 from numba import njit
 
 from zenfleet.comm.messages import (
+    CELL_DTYPES,
+    MAX_TICK,
     PROTOCOL_VERSION,
     BoxSighting,
     MessageLimits,
@@ -25,12 +29,13 @@ from zenfleet.comm.messages import (
 )
 
 # Compiled code does not check bounds, so buffers are sized by these (every integer at its longest: 9 bytes)
-FIXED_HEAD_MAX_BYTES = 80  # the head without its sightings: 11 keys, 4 ints, the width, 4 floats (at most 77)
+FIXED_HEAD_MAX_BYTES = 80  # the head without its sightings: a map header, 9 keys, the version (< 128, one byte),
+# "msg", sender, tick and intent at 9 bytes, the width, 4 floats: at most 77
 SIGHTING_MAX_BYTES = 29  # [box, x, y, age]: an array header, two ints of up to 9 bytes and two floats of 5
 
 
 def max_message_bytes(budget_bytes: int, n_boxes: int) -> int:
-    """The most bytes write_message can produce for this budget and task (the head may exceed the budget)."""
+    """The most bytes a message can take for this budget and task (its head alone may exceed the budget)."""
     return max(budget_bytes, FIXED_HEAD_MAX_BYTES + SIGHTING_MAX_BYTES * n_boxes + 8)
 
 
@@ -161,6 +166,38 @@ def write_cells(buf, n, cells, values, count, width):
 
 
 @njit(cache=True, nogil=True)
+def write_heads(rows, version, ids, ticks, dt_s, odom, intents, seen_tick, box_xy, width, budget_bytes, out, lengths,
+                max_cells):
+    """The head of the message of each robot row rows[k] this tick into out[k]: its id, tick and time, odometry
+    pose and intent (of row r), and the boxes it knows of with the age of each belief (a negative seen tick:
+    unknown). lengths[k]: the head's length; max_cells[k]: how many cells fit after it within the budget."""
+    n_boxes = seen_tick.shape[1]
+    box_ids = np.empty(n_boxes, dtype=np.int64)
+    box_x, box_y = np.empty(n_boxes), np.empty(n_boxes)
+    box_age = np.empty(n_boxes, dtype=np.int64)
+    f32 = np.zeros(1, dtype=np.float32)
+    for k in range(len(rows)):
+        r = rows[k]
+        t = ticks[r]
+        m = 0
+        for b in range(n_boxes):
+            if seen_tick[r, b] >= 0:
+                box_ids[m], box_x[m], box_y[m], box_age[m] = b, box_xy[r, b, 0], box_xy[r, b, 1], t - seen_tick[r, b]
+                m += 1
+        lengths[k] = write_head(out[k], version, ids[r], t, t * dt_s, odom[r], box_ids, box_x, box_y, box_age, m,
+                                intents[r], width, f32)
+        max_cells[k] = cells_within(lengths[k], budget_bytes, width)
+
+
+@njit(cache=True, nogil=True)
+def write_all_cells(out, lengths, cells, values, counts, width):
+    """write_cells of row k's cells[k, :counts[k]] and values after its head (out[k], lengths[k] long); lengths
+    become the messages' lengths."""
+    for k in range(len(counts)):
+        lengths[k] = write_cells(out[k], lengths[k], cells[k], values[k], counts[k], width)
+
+
+@njit(cache=True, nogil=True)
 def cells_within(head_bytes, budget_bytes, width):
     """How many cells a message whose head (write_head) has `head_bytes` can carry within the budget."""
     base = head_bytes + 8  # two one-letter keys and two empty bins, 2 bytes each
@@ -221,8 +258,8 @@ def _get_be(buf, n, size):
 
 @njit(cache=True, nogil=True, inline="always")
 def _get_int(buf, n, end):
-    """(next offset, value) of the msgpack integer at buf[n], or (-1, 0) if there is none there (or one too
-    large for int64: such a number is out of every range a robot message allows)."""
+    """(next offset, value) of the msgpack integer at buf[n], or (-1, 0) if there is none there or it is too
+    large for int64 (decode_robot_message then decides: out of range, or a box age it accepts)."""
     if n >= end:
         return -1, 0
     tag = np.int64(buf[n])
@@ -283,7 +320,7 @@ def _get_bin(buf, n, end):
 
 
 @njit(cache=True, nogil=True)
-def read_message(buf, version, n_robots, n_boxes, n_cells, ints, floats):
+def read_message(buf, version, max_tick, n_robots, n_boxes, n_cells, ints, floats):
     """Read a robot message written in this module's layout (the keys in order), checking each rule that
     messages.decode_robot_message checks. True: it is one, valid (the sender is not compared with the key
     here) and its fields are in ints[:8] (sender, tick, width, cells offset, cell count, values offset,
@@ -313,7 +350,7 @@ def read_message(buf, version, n_robots, n_boxes, n_cells, ints, floats):
     if n < 0:
         return False
     n, tick = _get_int(buf, n, end)
-    if n < 0 or not 0 <= tick <= (1 << 40):
+    if n < 0 or not 0 <= tick <= max_tick:
         return False
     n = _get_key(buf, n, end, 116, 115)  # "ts"
     if n < 0:
@@ -399,14 +436,15 @@ _scratch = threading.local()  # read_message's outputs, one pair per thread
 def read_robot_message(payload: bytes, owner: int, limits: MessageLimits) -> RobotMessage | Rejected:
     """decode_robot_message's answer for a payload: read by compiled code where it is in this module's layout
     and valid (every message robots write), by decode_robot_message itself otherwise (it names the reason)."""
-    if isinstance(payload, bytes | bytearray | memoryview) and len(payload) <= limits.max_bytes:
+    # (bytes as Zenoh hands them over, or a bytearray: a memoryview's len() may count other items than bytes)
+    if type(payload) in (bytes, bytearray) and len(payload) <= limits.max_bytes:
         out = getattr(_scratch, "arrays", None)
         if out is None or len(out[0]) < 8 + 2 * limits.n_boxes:
             n = 8 + 2 * max(limits.n_boxes, 16)
             out = _scratch.arrays = (np.zeros(n, dtype=np.int64), np.zeros(n))
         ints, floats = out
-        if read_message(np.frombuffer(payload, dtype=np.uint8), PROTOCOL_VERSION, limits.n_robots, limits.n_boxes,
-                        limits.n_cells, ints, floats):
+        if read_message(np.frombuffer(payload, dtype=np.uint8), PROTOCOL_VERSION, MAX_TICK, limits.n_robots,
+                        limits.n_boxes, limits.n_cells, ints, floats):
             sender, tick, width, cells_at, count, values_at, n_boxes, intent = ints[:8].tolist()
             if sender == owner:  # (a spoof: decode_robot_message words the rejection)
                 f = floats[:4 + 2 * n_boxes].tolist()
@@ -414,9 +452,8 @@ def read_robot_message(payload: bytes, owner: int, limits: MessageLimits) -> Rob
                 boxes = tuple([BoxSighting(ids_ages[k], f[4 + k], f[5 + k], ids_ages[k + 1])
                                for k in range(0, 2 * n_boxes, 2)])  # (a list first: a generator costs more)
                 return RobotMessage(sender, tick, f[0], (f[1], f[2], f[3]),
-                                    np.frombuffer(payload, _CELL_DTYPES[width], count, cells_at).astype(np.uint32),
+                                    np.frombuffer(payload, CELL_DTYPES[width], count, cells_at).astype(np.uint32),
                                     np.frombuffer(payload, np.int8, count, values_at).copy(), boxes, intent)
     return decode_robot_message(payload, owner, limits)
 
 
-_CELL_DTYPES = {2: np.dtype("<u2"), 4: np.dtype("<u4")}

@@ -47,9 +47,9 @@ class BaselineController:
         n_beams = w.lidar.n_beams
         idx = np.arange(n_beams)
         half = int(round(n_beams * FRONT_DEG / 360))
-        self._front = (idx <= half) | (idx >= n_beams - half)
-        self._left = (idx > half) & (idx <= n_beams // 4 + half)
-        self._right = (idx < n_beams - half) & (idx >= 3 * n_beams // 4 - half)
+        self._front = np.flatnonzero((idx <= half) | (idx >= n_beams - half))  # beam indices, in order
+        self._left = np.flatnonzero((idx > half) & (idx <= n_beams // 4 + half))
+        self._right = np.flatnonzero((idx < n_beams - half) & (idx >= 3 * n_beams // 4 - half))
 
     def reset(self) -> None:
         self.target[:] = -1
@@ -66,10 +66,12 @@ class BaselineController:
         # Python numbers of what is read element by element (one conversion each, not one per read)
         self._box_xy, self._nb_pose = view.box_xy.tolist(), view.neighbour_pose.tolist()
         self._claims_now = self._all_claims(view)
+        # Every row's sector minimum and means at once. take() gives C-ordered rows, so each row's mean is the
+        # pairwise sum a lone row gets (a boolean mask on axis 1 gives F order: a sequential sum, other bits).
         lidar = view.lidar_m
-        self._front_min = lidar[:, self._front].min(axis=1).tolist()
-        self._left_mean = lidar[:, self._left].mean(axis=1).tolist()
-        self._right_mean = lidar[:, self._right].mean(axis=1).tolist()
+        self._front_min = lidar.take(self._front, axis=1).min(axis=1).tolist()
+        self._left_mean = lidar.take(self._left, axis=1).mean(axis=1).tolist()
+        self._right_mean = lidar.take(self._right, axis=1).mean(axis=1).tolist()
         for r in range(n):
             actions[r] = self._act_one(r, view, view.box_visible[r], view.box_in_goal[r],
                                        uniforms[r])

@@ -17,6 +17,7 @@ from typing import Protocol
 
 import numpy as np
 
+from zenfleet.comm import robot_wire
 from zenfleet.comm.messages import PROTOCOL_VERSION, MessageLimits, RobotMessage
 from zenfleet.comm.robot_wire import cell_width, max_message_bytes, read_robot_message
 from zenfleet.config.schema import Config
@@ -95,11 +96,10 @@ class RobotBrains:
         self.obs = np.zeros((n_rows, spec.OBS_DIM), dtype=np.float32)
         self._all_rows = np.arange(n_rows)
         self._width = cell_width(self.maps.n_cells)
-        # a tick's messages (rows of bytes, their lengths) and a delta's scratch (cells, values)
-        budget = cfg.comm.budget_bytes
-        self._out = np.zeros((0, max_message_bytes(budget, len(cfg.world.goal_zones))), dtype=np.uint8)
-        self._lengths = np.zeros(n_rows, dtype=np.int64)
-        self._delta = (np.zeros(budget, dtype=np.uint32), np.zeros(budget, dtype=np.int8))
+        # a tick's messages: rows of bytes, their lengths, the cells each has room for, its delta and its size
+        self._out = np.zeros((0, max_message_bytes(cfg.comm.budget_bytes, len(cfg.world.goal_zones))), np.uint8)
+        self._lengths = self._room = self._counts = np.zeros(0, dtype=np.int64)
+        self._cells, self._values = np.zeros((0, 0), dtype=np.uint32), np.zeros((0, 0), dtype=np.int8)
 
     @property
     def odom(self) -> np.ndarray:
@@ -188,14 +188,16 @@ class RobotBrains:
             poses += m.pose
             for sighting in m.boxes:
                 boxes += sighting
-        head = np.array(heads, dtype=np.int64).reshape(-1, 5)
-        box = np.array(boxes, dtype=np.float64).reshape(-1, 4)
+        # transposed copies: contiguous columns, so the kernel is compiled for one array layout only (a
+        # column view is contiguous only for a single message, and warm() could not compile both)
+        head = np.array(heads, dtype=np.int64).reshape(-1, 5).T.copy()
+        box = np.array(boxes, dtype=np.float64).reshape(-1, 4).T.copy()
         kernels.hear_messages(
-            np.array(heard_rows, dtype=np.int64), np.array(which, dtype=np.int64), head[:, 0], head[:, 1],
-            np.array(poses, dtype=np.float64).reshape(-1, 3), head[:, 2], _starts(head[:, 3]),
+            np.array(heard_rows, dtype=np.int64), np.array(which, dtype=np.int64), head[0], head[1],
+            np.array(poses, dtype=np.float64).reshape(-1, 3), head[2], _starts(head[3]),
             np.concatenate([m.cells for m in msgs]).astype(np.uint32, copy=False),
-            np.concatenate([m.values for m in msgs]).astype(np.int8, copy=False), _starts(head[:, 4]),
-            box[:, 0].astype(np.int64), box[:, 1], box[:, 2], box[:, 3].astype(np.int64), self.maps.logodds,
+            np.concatenate([m.values for m in msgs]).astype(np.int8, copy=False), _starts(head[4]),
+            box[0].astype(np.int64), box[1], box[2], box[3].astype(np.int64), self.maps.logodds,
             self.cfg.mapping.l_max, self.neighbours.pose, self.neighbours.heard_tick, self.neighbours.intent,
             self.boxes.xy, self.boxes.seen_tick, self.heard_now)
 
@@ -218,16 +220,25 @@ class RobotBrains:
             w.episode_steps)
 
     def _compose(self, rows: np.ndarray, intents: np.ndarray) -> list[bytes]:
-        """The message of each of `rows` this tick: pose estimate, box beliefs, intent and as much of what it
-        newly learned as the byte budget leaves room for (one kernel call for every row)."""
-        if len(self._out) < len(rows):
-            self._out = np.zeros((len(rows), self._out.shape[1]), dtype=np.uint8)
-        kernels.compose_messages(
-            rows, PROTOCOL_VERSION, self.ids, self.tick, self.cfg.world.ctrl_dt_s, self.odom,
-            np.asarray(intents, dtype=np.int64), self.boxes.seen_tick, self.boxes.xy, self._width,
-            self.cfg.comm.budget_bytes, *self.maps.gossip_state(), *self._delta, self._out, self._lengths)
+        """The message of each of `rows` (distinct) this tick: pose estimate, box beliefs, intent and as much of
+        what it newly learned as the byte budget leaves room for. Three kernel calls for every row together:
+        the heads (their lengths fix the room), the deltas, the cells after the heads."""
+        n = len(rows)
+        if len(self._out) < n:
+            self._out = np.zeros((n, self._out.shape[1]), dtype=np.uint8)
+            self._lengths, self._room, self._counts = (np.zeros(n, dtype=np.int64) for _ in range(3))
+        out, lengths, room, counts = self._out, self._lengths, self._room, self._counts
+        robot_wire.write_heads(rows, PROTOCOL_VERSION, self.ids, self.tick, self.cfg.world.ctrl_dt_s, self.odom,
+                               np.asarray(intents, dtype=np.int64), self.boxes.seen_tick, self.boxes.xy, self._width,
+                               self.cfg.comm.budget_bytes, out, lengths, room)
+        width = int(room[:n].max(initial=0))
+        if self._cells.shape[0] < n or self._cells.shape[1] < width:
+            shape = (max(n, self._cells.shape[0]), max(width, self._cells.shape[1]))
+            self._cells, self._values = np.zeros(shape, dtype=np.uint32), np.zeros(shape, dtype=np.int8)
+        self.maps.take_deltas(rows, room, self._cells, self._values, counts)
+        robot_wire.write_all_cells(out, lengths, self._cells, self._values, counts[:n], self._width)
         self.heard_now[rows] = 0
-        return [self._out[k, :n].tobytes() for k, n in enumerate(self._lengths[:len(rows)].tolist())]
+        return [out[k, :size].tobytes() for k, size in enumerate(lengths[:n].tolist())]
 
 
 def _starts(counts: np.ndarray) -> np.ndarray:
@@ -248,4 +259,6 @@ def warm(cfg: Config) -> None:
                         np.zeros((1, k)))
     brains.perceive([[]], frame)
     payload = brains.respond(Decision(np.array([0]), np.array([-1])))[0]
-    brains.perceive([[read_robot_message(payload, 0, MessageLimits.of_run(cfg))]], frame)
+    limits = MessageLimits.of_run(cfg)
+    brains.perceive([[read_robot_message(payload, 0, limits) for _ in range(2)]], frame)  # two, as most ticks
+    brains.view().map_classes(0)  # what the baseline's frontier search reads

@@ -1,10 +1,11 @@
-"""Compiled (numba) kernels of the robot core's hot loops: scan insertion, gossip merge, delta and message, classes.
+"""Compiled (numba) kernels of the robot core's hot loops: scan insertion, gossip merge and delta, classes.
 
 Each works on robot rows of plain arrays and changes them in place, so a robot process (one row) and the twin
 (B x N rows) run the same machine code. Compiled once into numba's cache (`cache=True`: next to this file, or
 in the user's cache folder where that is not writable); `zenfleet.robot_agent.brain.warm` compiles what is
-missing and later processes only load it. The plain numpy versions they replaced live on in
-tests/robot_agent/test_kernels.py as the reference."""
+missing and later processes only load it. A kernel calls compiled functions of this file only: the cache
+would not notice a change in another file (tests/robot_agent/test_kernels.py checks every kernel module).
+The plain numpy versions they replaced live on in tests/robot_agent/test_kernels.py as the reference."""
 
 from __future__ import annotations
 
@@ -12,8 +13,6 @@ import math
 
 import numpy as np
 from numba import njit
-
-from zenfleet.comm.robot_wire import cells_within, write_cells, write_head
 
 Q_MAX = 127  # quantised log-odds on the wire: int8 in [-127, 127] for [-l_max, l_max]
 
@@ -171,29 +170,13 @@ def take_delta(logodds_row, sent_q_row, threshold, max_cells, l_max, q, change, 
 
 
 @njit(cache=True, nogil=True)
-def compose_messages(rows, version, ids, ticks, dt_s, odom, intents, seen_tick, box_xy, width, budget_bytes, logodds,
-                     sent_q, threshold, l_max, q, change, cells, values, out, lengths):
-    """The message of each row rows[k] this tick into out[k] (its length: lengths[k]): the head (robot_wire:
-    pose estimate, box sightings, intent of row r) and then take_delta of as many cells as the budget leaves
-    room for (a head does not depend on its delta). cells / values: scratch of at least the budget's length."""
-    n_boxes = seen_tick.shape[1]
-    box_ids = np.empty(n_boxes, dtype=np.int64)
-    box_x, box_y = np.empty(n_boxes), np.empty(n_boxes)
-    box_age = np.empty(n_boxes, dtype=np.int64)
-    f32 = np.zeros(1, dtype=np.float32)
+def take_deltas(logodds, sent_q, rows, max_cells, threshold, l_max, q, change, cells_out, values_out, counts):
+    """take_delta of each row rows[k] (distinct) with its own max_cells[k], into cells_out[k] / values_out[k]
+    ((R, at least max(max_cells))); counts[k]: how many."""
     for k in range(len(rows)):
         r = rows[k]
-        t = ticks[r]
-        m = 0
-        for b in range(n_boxes):  # the boxes this row knows of, as told now
-            if seen_tick[r, b] >= 0:
-                box_ids[m], box_x[m], box_y[m], box_age[m] = b, box_xy[r, b, 0], box_xy[r, b, 1], t - seen_tick[r, b]
-                m += 1
-        n = write_head(out[k], version, ids[r], t, t * dt_s, odom[r], box_ids, box_x, box_y, box_age, m, intents[r],
-                       width, f32)
-        count = take_delta(logodds[r], sent_q[r], threshold, cells_within(n, budget_bytes, width), l_max, q, change,
-                           cells, values)
-        lengths[k] = write_cells(out[k], n, cells, values, count, width)
+        counts[k] = take_delta(logodds[r], sent_q[r], threshold, max_cells[k], l_max, q, change, cells_out[k],
+                               values_out[k])
 
 
 @njit(cache=True, nogil=True)

@@ -119,16 +119,18 @@ class OccupancyMaps:
         """The cells worth telling neighbours: those whose value moved by at least share_threshold since this
         robot last sent them (from its own scans or adopted from others), largest change first (ties: lower
         index), at most `max_cells`, in index order. They count as sent; the rest wait for later messages.
-        (A robot's message takes its delta inside kernels.compose_messages, from gossip_state.)"""
+        A robot's message takes its delta from take_deltas (every row at once)."""
         cells, values = np.zeros(max_cells, dtype=np.uint32), np.zeros(max_cells, dtype=np.int8)
         n = kernels.take_delta(self.logodds[row], self.sent_q[row], self._share_q, max_cells, self.cfg.l_max,
                                self._q, self._change, cells, values)
         return cells[:n], values[:n]
 
-    def gossip_state(self) -> tuple:
-        """What kernels.take_delta reads and changes, after its row arguments: (logodds, sent_q, threshold in
-        quantised steps, l_max, and its two scratch arrays)."""
-        return self.logodds, self.sent_q, self._share_q, self.cfg.l_max, self._q, self._change
+    def take_deltas(self, rows: np.ndarray, max_cells: np.ndarray, cells: np.ndarray, values: np.ndarray,
+                    counts: np.ndarray) -> None:
+        """take_delta of each of `rows` (distinct), with its own max_cells, into cells[k] / values[k] (R, at
+        least max(max_cells)) and counts[k]: every row in one kernel call."""
+        kernels.take_deltas(self.logodds, self.sent_q, rows, max_cells, self._share_q, self.cfg.l_max, self._q,
+                            self._change, cells, values, counts)
 
     def merge(self, row: int, cells: np.ndarray, values_q: np.ndarray) -> int:
         """Adopt a neighbour's value wherever it is more confident than this robot's own (|L| larger). No
