@@ -129,11 +129,13 @@ class RobotBrains:
         """Hear inbox[k] (row k's messages due now, in (tick, sender) order), sense `frame` (one row per robot;
         its tick one number or one per row) and return the (R, 81) float32 observation of every row. With `rows`
         (indices), only those rows perceive (inbox and frame are theirs alone); the others keep what they had."""
-        rows = self._all_rows if rows is None else np.asarray(rows, dtype=np.int64)
+        every = rows is None
+        rows = self._all_rows if every else np.asarray(rows, dtype=np.int64)
         self._hear(rows, inbox)
-        self._hold(frame, rows)
-        self.maps.integrate(self.odom[rows], frame.lidar_m, self.cfg.world.lidar.max_range_m, rows)
-        self.boxes.observe(rows, self.odom[rows], frame.box_visible, frame.box_range_m, frame.box_bearing_rad,
+        self._hold(frame, slice(None) if every else rows)  # (a slice assigns faster than an index array)
+        poses = self.odom[rows]
+        self.maps.integrate(poses, frame.lidar_m, self.cfg.world.lidar.max_range_m, rows)
+        self.boxes.observe(rows, poses, frame.box_visible, frame.box_range_m, frame.box_bearing_rad,
                            self.tick[rows])
         self._observe(rows)
         return self.obs.copy()
@@ -201,7 +203,7 @@ class RobotBrains:
             self.cfg.mapping.l_max, self.neighbours.pose, self.neighbours.heard_tick, self.neighbours.intent,
             self.boxes.xy, self.boxes.seen_tick, self.heard_now)
 
-    def _hold(self, frame: SensorFrame, rows: np.ndarray) -> None:
+    def _hold(self, frame: SensorFrame, rows: np.ndarray | slice) -> None:
         """Keep these rows' readings and their tick."""
         for k in SensorFrame.ARRAYS:
             getattr(self.frame, k)[rows] = getattr(frame, k)
