@@ -119,8 +119,10 @@ class Bus:
             self.session = zenoh.open(to_zenoh(cfg))
         except zenoh.ZError as exc:  # no router there, or it refuses us
             raise ConnectionError(f"cannot open a zenoh session to {cfg['connect']['endpoints']}: {exc}") from None
-        # SimpleQueue: the callbacks run on zenoh's threads and hold the GIL while they put; keep them short.
-        self.inbox: queue.SimpleQueue[Message] = queue.SimpleQueue()
+        # queue.Queue, not SimpleQueue: CPython 3.11's SimpleQueue.get(timeout) can wait forever when its
+        # deadline passes inside its own retry loop (it then passes a negative timeout, which means "no
+        # timeout"): seen here twice, a test stuck 20 minutes in get(timeout=0.0001) on a loaded machine.
+        self.inbox: queue.Queue[Message] = queue.Queue()
         self.depth, self.max_bytes = depth, max_bytes
         self.overflow: Counter[str] = Counter()
         self._queued: dict[str, list[int]] = {}  # key -> [samples, bytes] waiting in the inbox
@@ -217,7 +219,7 @@ class Bus:
 
     def get(self, timeout_s: float) -> Message | None:
         try:
-            m = self.inbox.get(timeout=timeout_s)
+            m = self.inbox.get(timeout=timeout_s) if timeout_s > 0 else self.inbox.get_nowait()
         except queue.Empty:
             return None
         with self._lock:
