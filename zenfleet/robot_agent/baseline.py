@@ -122,7 +122,7 @@ class BaselineController:
             elif d < FORGET_BOX_M and not visible[k] and abs(self._bearing(pose, box_xy[k])) < 0.6:
                 self._stale[r, k] = True  # it should be right ahead and is not: the belief is stale
                 self._release(r)
-        claims = self._claims(r, view)
+        claims = self._claims(r)
         k = int(self.target[r])
         if k >= 0:
             (bx, by), nb = box_xy[k], self._nb_pose[r]
@@ -141,7 +141,7 @@ class BaselineController:
         self.target[r] = -1
         self.pushing[r] = False
 
-    def _claims(self, r, view) -> list[list[int]]:
+    def _claims(self, r) -> list[list[int]]:
         """Per box, the neighbours heard recently that say they work on it (row r's, this tick)."""
         return self._claims_now[r]
 
@@ -200,7 +200,7 @@ class BaselineController:
 
     def _slot(self, r, view, k) -> float:
         """Lateral offset behind the box: 0 alone, +-0.12 m (by robot id) when another robot pushes it too."""
-        others = self._claims(r, view)[k]
+        others = self._claims(r)[k]
         if not others:
             return 0.0
         me = int(view.ids[r])

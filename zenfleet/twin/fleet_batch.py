@@ -222,13 +222,17 @@ class FleetBatch:
 
     def map_accuracy(self, b: int) -> np.ndarray:
         """(N,) each robot's map accuracy in [0, 1] (metrics.map_accuracy of its classes, counted in one pass)."""
-        return self.brains.maps.agreeing(self.rows(b), self._truth) / self._truth.size
+        return self._accuracy(self.rows(b))
+
+    def _accuracy(self, rows: slice) -> np.ndarray:
+        """Map accuracy in [0, 1] of each of `rows` (brains' rows)."""
+        return self.brains.maps.agreeing(rows, self._truth) / self._truth.size
 
     def _terms_now(self, fleets: Sequence[int]) -> np.ndarray:
         """(len(fleets), 3) the score's terms of each of `fleets` now: boxes delivered, mean map accuracy of live
         robots (%), energy (J). Every row's accuracy is counted in one kernel call (a call per fleet cost more
         than the counting)."""
-        acc = (self.brains.maps.agreeing(slice(None), self._truth) / self._truth.size).reshape(self.n_envs, self.n)
+        acc = self._accuracy(slice(None)).reshape(self.n_envs, self.n)
         delivered = self.world.delivered()
         out = np.zeros((len(fleets), 3))
         for k, b in enumerate(fleets):
