@@ -3,8 +3,10 @@ the paper's 60-run grid of 300 s episodes.
 
 Runs a small grid of full-length episodes (default 4 runs: ring and MH x 2 seeds, the scripted baseline or the
 shipped H = 128 checkpoints) through `zenfleet grid` with 1 and with all cores' worth of parallel runs, and the
-same grid in-process. Prints one JSON object (the keys in KEYS).
-Usage: python bench/grid.py [--seconds 300] [--policy baseline] [--quick]
+same grid in-process; then both grids again as Ray tasks (`--cluster`, default a private local Ray), each run
+asking for one CPU so that as many run at once as with the local runner: the cluster's runs per hour and its
+overhead per run beside the local runner's. Prints one JSON object (the keys in KEYS).
+Usage: python bench/grid.py [--seconds 300] [--policy baseline] [--cluster local] [--quick]
 """
 
 from __future__ import annotations
@@ -23,15 +25,19 @@ REPO = Path(__file__).resolve().parents[1]
 PAPER_RUNS = 60
 KEYS = ("machine", "runs", "episode_s", "policy", "fleet_wall_s_jobs1", "parallel_jobs", "fleet_wall_s_parallel",
         "parallel_speedup", "runs_per_hour", "paper_grid_projected_min", "twin_runs_per_hour",
-        "twin_paper_grid_projected_min", "targets")
+        "twin_paper_grid_projected_min", "cluster", "cluster_fleet_wall_s", "cluster_runs_per_hour",
+        "cluster_overhead_s_per_run", "cluster_twin_wall_s", "cluster_twin_runs_per_hour",
+        "cluster_twin_overhead_s_per_run", "targets")
 # --quick: 4 s episodes, in seconds (bench/smoke.py runs it); launch cost then dominates the runs per hour.
 QUICK = {"seconds": 4.0}
 
 
-def grid(out: Path, mode: str, jobs: int, seconds: float, policy: str) -> float:
+def grid(out: Path, mode: str, jobs: int, seconds: float, policy: str, cluster: str = "") -> float:
     args = [sys.executable, "-m", "zenfleet", "grid", str(REPO / "configs" / "grids" / "smoke.toml"), "--out",
             str(out), "--mode", mode, "--jobs", str(jobs), "--set", f"seconds={seconds!r}", "--set",
             f"policy={json.dumps(policy)}", "--quiet", "--json"]
+    if cluster:
+        args += ["--cluster", cluster, "--set", "cpus_per_run=1"]
     t0 = time.perf_counter()
     done = subprocess.run(args, capture_output=True, text=True, cwd=REPO)
     wall = time.perf_counter() - t0
@@ -47,6 +53,7 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=300.0, help="episode length (the paper's: 300 s)")
     parser.add_argument("--policy", default="baseline",
                         help="baseline, or a checkpoint template such as policies/{topology}_h128.npz")
+    parser.add_argument("--cluster", default="local", help="Ray address for the cluster runs (default: local)")
     parser.add_argument("--quick", action="store_true", help="short episodes: the same keys in seconds")
     args = parser.parse_args()
     if args.quick:  # defaults only: explicit flags still win
@@ -58,6 +65,8 @@ def main() -> int:
         fleet_1 = grid(tmp / "f1", "fleet", 1, args.seconds, args.policy)
         fleet_n = grid(tmp / "fn", "fleet", cores, args.seconds, args.policy)
         twin_n = grid(tmp / "tn", "twin", cores, args.seconds, args.policy)
+        ray_fleet = grid(tmp / "rf", "fleet", cores, args.seconds, args.policy, args.cluster)
+        ray_twin = grid(tmp / "rt", "twin", cores, args.seconds, args.policy, args.cluster)
     best = min(fleet_1, fleet_n)
     runs_per_hour = 4 / best * 3600
     result = {
@@ -71,6 +80,13 @@ def main() -> int:
         "paper_grid_projected_min": round(PAPER_RUNS / runs_per_hour * 60, 1),
         "twin_runs_per_hour": round(4 / twin_n * 3600, 1),
         "twin_paper_grid_projected_min": round(PAPER_RUNS / (4 / twin_n * 3600) * 60, 1),
+        "cluster": args.cluster,
+        "cluster_fleet_wall_s": round(ray_fleet, 1),
+        "cluster_runs_per_hour": round(4 / ray_fleet * 3600, 1),
+        "cluster_overhead_s_per_run": round((ray_fleet - fleet_n) / 4, 2),  # with the same runs at once
+        "cluster_twin_wall_s": round(ray_twin, 1),
+        "cluster_twin_runs_per_hour": round(4 / ray_twin * 3600, 1),
+        "cluster_twin_overhead_s_per_run": round((ray_twin - twin_n) / 4, 2),
         "targets": {"paper_grid_projected_min": 30.0},
     }
     print(json.dumps(result, indent=2))

@@ -1,6 +1,8 @@
 """Training speed: env and agent steps/s of PPO (rollouts of B = 16 twin fleets plus updates) at H = 128, and
-the cost of an update for H = 32 ... 4096. Prints one JSON object (the keys in KEYS).
-Usage: python bench/train_throughput.py [--updates 8] [--hidden-max 4096] [--quick]
+the cost of an update for H = 32 ... 4096; then the same training with K rollout workers as Ray actors (`--cluster`,
+default a private local Ray; each worker one torch and MuJoCo thread, its n_envs / K fleets) beside K workers
+in this process (the same weights, one after the other). Prints one JSON object (the keys in KEYS).
+Usage: python bench/train_throughput.py [--updates 8] [--hidden-max 4096] [--workers 2] [--cluster local] [--quick]
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from zenfleet.cluster import RayCollectors, connect  # noqa: E402
 from zenfleet.config import load_config  # noqa: E402
 from zenfleet.policy.network import init_policy, n_parameters  # noqa: E402
 from zenfleet.training.ppo import (  # noqa: E402
@@ -27,15 +30,17 @@ from zenfleet.training.ppo import (  # noqa: E402
     state_dim,
     update,
 )
-from zenfleet.training.rollout import Collector  # noqa: E402
+from zenfleet.training.rollout import Collectors, worker_rng  # noqa: E402
 
 KEYS = ("machine", "torch", "n_envs", "n_robots", "env_steps_per_s_h128", "agent_steps_per_s_h128", "h128",
-        "target_env_steps_per_s_h128", "hours_for_2e6_env_steps_h128", "update_cost")
+        "target_env_steps_per_s_h128", "hours_for_2e6_env_steps_h128", "update_cost", "workers", "cluster",
+        "workers_in_process_h128", "workers_on_cluster_h128", "cluster_speedup_over_local_trainer")
 # --quick: one small update (4 fleets x 10 steps, 2 epochs) and H = 32, 64 only, in seconds (bench/smoke.py).
 QUICK = {"updates": 1, "hidden_max": 64, "envs": 4, "rollout_steps": 10, "epochs": 2}
 
 
-def training_rate(hidden: int, updates: int, *extra: str) -> dict:
+def training_rate(hidden: int, updates: int, *extra: str, on_cluster: bool = False) -> dict:
+    """PPO as the trainer runs it: train.workers Collectors (in this process, or as Ray actors) and updates."""
     cfg = load_config(None, [f"policy.hidden={hidden}", *extra])
     tc = cfg.train
     torch.set_num_threads(tc.threads)
@@ -44,7 +49,9 @@ def training_rate(hidden: int, updates: int, *extra: str) -> dict:
     critic = init_critic(state_dim(cfg.world.n_robots, 81), tc.critic_hidden, seed + 1)
     opt = make_optimizer(policy, critic, tc)
     rng = np.random.default_rng(seed)
-    collector = Collector(cfg, policy, critic, np.random.default_rng([seed, 2]))
+    rngs = [worker_rng(seed, k) for k in range(tc.workers)]
+    collector = (RayCollectors if on_cluster else Collectors)(cfg, policy, critic, rngs)
+    collector.rng_states()  # on a cluster: waits for the actors to start (their fleets built), as here
     collect_s = update_s = 0.0
     for _ in range(updates):
         t0 = time.perf_counter()
@@ -92,6 +99,8 @@ def main() -> int:
     parser.add_argument("--envs", type=int, help="fleets per rollout (default: train.n_envs)")
     parser.add_argument("--rollout-steps", type=int, help="steps per fleet between updates (default: train's)")
     parser.add_argument("--epochs", type=int, help="epochs per update in the rate (default: train.epochs)")
+    parser.add_argument("--workers", type=int, default=2, help="rollout workers for the cluster comparison")
+    parser.add_argument("--cluster", default="local", help="Ray address for the workers (default: local)")
     parser.add_argument("--quick", action="store_true", help="one small update: the same keys in seconds")
     args = parser.parse_args()
     if args.quick:  # defaults only: explicit flags still win
@@ -113,6 +122,14 @@ def main() -> int:
         costs[str(hidden)] = update_cost(hidden, 8 if hidden <= 1024 else 2)
         hidden *= 2
     result["update_cost"] = costs
+    # K workers of one thread each: on a 2-core machine as many threads as the local trainer's 2
+    workers = [*extra, f"train.workers={args.workers}", "train.threads=1"]
+    result["workers"], result["cluster"] = args.workers, args.cluster
+    result["workers_in_process_h128"] = training_rate(128, args.updates, *workers)
+    with connect(args.cluster):
+        result["workers_on_cluster_h128"] = training_rate(128, args.updates, *workers, on_cluster=True)
+    result["cluster_speedup_over_local_trainer"] = round(
+        result["workers_on_cluster_h128"]["env_steps_per_s"] / rate["env_steps_per_s"], 3)
     print(json.dumps(result, indent=2))
     return 0
 

@@ -39,3 +39,80 @@ def quiet_world_cfg():
         "world.imu.gyro_bias_std_radps=0.0", "world.imu.accel_noise_std_mps2=0.0",
         "world.box_detector.range_noise_std_m=0.0", "world.box_detector.bearing_noise_std_rad=0.0",
     ).world
+
+
+class RayTestCluster:
+    """A real Ray cluster on loopback, for tests: a head that only schedules (no CPUs) and worker nodes, each
+    node its own processes (GCS, raylet, workers), started and stopped by the test that made it."""
+
+    def __init__(self, worker_cpus: tuple[float, ...], private_fs: tuple[bool, ...] = ()):
+        import os
+        import tempfile
+
+        # Read once, at Ray's import: without cluster support every node takes 127.0.0.1, not the host's address
+        # (the drivers the tests start get the same, through `env`).
+        os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+        os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
+        from ray.cluster_utils import Cluster
+
+        self.temp_dir = tempfile.mkdtemp(prefix="zf-ray-")  # short: Ray's socket paths live under it
+        loopback = {"node_ip_address": "127.0.0.1", "temp_dir": self.temp_dir}
+        self.cluster = Cluster(initialize_head=True, shutdown_at_exit=True,
+                               head_node_args={**loopback, "num_cpus": 0, "include_dashboard": False})
+        self.workers = []
+        for i, cpus in enumerate(worker_cpus):
+            private = i < len(private_fs) and private_fs[i]
+            if private:  # the node's processes inherit it: it copies run folders back as if it shared no disk
+                os.environ["ZENFLEET_NODE_PRIVATE_FS"] = "1"
+            try:
+                self.workers.append(self.cluster.add_node(**loopback, num_cpus=cpus))
+            finally:
+                os.environ.pop("ZENFLEET_NODE_PRIVATE_FS", None)
+        self.address = self.cluster.address
+        self.env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"}
+
+    def node_pids(self, node) -> set[int]:
+        return {p.process.pid for procs in node.all_processes.values() for p in procs}
+
+    def processes(self) -> list[int]:
+        """Processes still running whose command line names this cluster's temporary folder."""
+        import os
+
+        found = []
+        for entry in os.listdir("/proc"):
+            if entry.isdigit():
+                try:
+                    cmdline = open(f"/proc/{entry}/cmdline", "rb").read()
+                except OSError:
+                    continue
+                if self.temp_dir.encode() in cmdline:
+                    found.append(int(entry))
+        return found
+
+    def shutdown(self) -> None:
+        import shutil
+
+        self.cluster.shutdown()
+        shutil.rmtree(self.temp_dir, ignore_errors=True)
+
+
+@pytest.fixture
+def ray_cluster_factory():
+    """Start RayTestCluster(worker_cpus, private_fs) clusters; each is shut down after the test, and the test
+    fails if any of its processes outlives that."""
+    import time
+
+    started: list[RayTestCluster] = []
+
+    def start(worker_cpus: tuple[float, ...], private_fs: tuple[bool, ...] = ()) -> RayTestCluster:
+        started.append(RayTestCluster(worker_cpus, private_fs))
+        return started[-1]
+
+    yield start
+    for c in started:
+        c.shutdown()
+    deadline = time.monotonic() + 30
+    while any(c.processes() for c in started) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    left = [pid for c in started for pid in c.processes()]
+    assert not left, f"Ray processes outlived their cluster: {left}"

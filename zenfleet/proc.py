@@ -122,3 +122,28 @@ class StopSignals:
     def check(self) -> None:
         if self.signal is not None:
             raise Stop(f"signal {signal.Signals(self.signal).name}")
+
+
+def signal_group(proc, sig: int) -> None:
+    """`sig` to the process group led by `proc` (started with start_new_session), if it is still there."""
+    try:
+        os.killpg(proc.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def stop_groups(procs: list, grace_s: float) -> None:
+    """SIGTERM to each process's group, then SIGKILL to those whose leader has not exited within grace_s (one
+    deadline for all)."""
+    import subprocess
+    import time
+
+    for proc in procs:
+        signal_group(proc, signal.SIGTERM)
+    deadline = time.monotonic() + grace_s
+    for proc in procs:
+        try:
+            proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            signal_group(proc, signal.SIGKILL)
+            proc.wait()

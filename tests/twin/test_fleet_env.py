@@ -32,8 +32,13 @@ def test_state_is_observations_then_adjacency():
     assert "robot_4" not in env.agents and len(env.agents) == 9
     assert (obs[4] == 0).all() and np.array_equal(obs[0], env.obs[0])
     assert adj[3, 5] == 1 and adj[4].sum() == 0  # preserve: the ring closed over the survivors
-    with pytest.raises(ValueError, match="dropped out"):
-        env.step({"robot_4": 0})
+    before = env.world.robot_poses()[4].copy()
+    env.step({a: 1 for a in env.possible_agents})  # a dropped robot's action is ignored (TorchRL sends them)
+    assert np.array_equal(env.world.robot_poses()[4], before)
+    with pytest.raises(ValueError, match="not one of"):
+        env.step({"robot_10": 0})
+    with pytest.raises(ValueError, match=r"action of robot_0 must be an integer in \[0, 5\)"):
+        env.step({"robot_0": 5})
 
 
 def test_dropout_mid_run_stops_a_robot_and_its_messages():

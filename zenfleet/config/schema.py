@@ -237,7 +237,8 @@ class TrainConfig:
     training). An env step is one control step of one fleet (N agent steps)."""
 
     steps: int = 2_000_000  # env steps per condition
-    n_envs: int = 16  # fleets stepped together
+    n_envs: int = 16  # fleets stepped together (over all rollout workers)
+    workers: int = 1  # rollout workers, each with n_envs / workers fleets and its own stream (on Ray: --cluster)
     threads: int = 2  # MuJoCo batch threads (and torch's)
     rollout_steps: int = 50  # control steps per fleet between updates
     episode_steps: int = 0  # training episodes truncated here (0: world.episode_steps), value bootstrapped
@@ -266,6 +267,9 @@ class TrainConfig:
     def validate(self) -> None:
         require_int(self.steps, "steps", 1, 10**12)
         require_int(self.n_envs, "n_envs", 1, 1024)
+        require_int(self.workers, "workers", 1, 1024)
+        require(self.n_envs % self.workers == 0, "workers",
+                f"must divide n_envs (the fleets are split between the workers): {self.n_envs} by {self.workers}")
         require_int(self.threads, "threads", 1, 256)
         require_int(self.rollout_steps, "rollout_steps", 1, 100_000)
         require_int(self.epochs, "epochs", 1, 1000)

@@ -8,6 +8,7 @@ import json
 import sys
 from pathlib import Path
 
+from zenfleet.cluster import ADDRESS_HELP, ClusterError, check_address
 from zenfleet.config import ConfigError
 from zenfleet.config.errors import flags_named
 from zenfleet.experiments.runner import GridConflict, GridRunner
@@ -25,6 +26,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs-dir", default="runs", help="where grid folders go (default: ./runs)")
     parser.add_argument("--only", nargs="+", metavar="GLOB",
                         help="run only the runs whose names match (e.g. '*_h128_*'); blocks stay the full grid's")
+    parser.add_argument("--cluster", metavar="ADDRESS",
+                        help=f"run each run as a task on a Ray cluster: {ADDRESS_HELP} (default: processes here)")
     parser.add_argument("--dry-run", action="store_true", help="list the planned runs and exit")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -33,6 +36,11 @@ def main(argv: list[str] | None = None) -> int:
     flags += [("--jobs", f"jobs={args.jobs}")] if args.jobs is not None else []
     overrides = [*args.overrides, *(override for _, override in flags)]
     try:
+        if args.cluster is not None:
+            try:
+                check_address(args.cluster)
+            except ValueError as exc:
+                raise ConfigError("--cluster", str(exc)) from None
         with flags_named({f"grid.{o.partition('=')[0]}": flag for flag, o in flags}):
             grid = load_grid(args.file, tuple(overrides))
         base = Path(args.file).resolve().parent
@@ -41,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
             plans = [p for p in plans if any(fnmatch.fnmatchcase(p.name, g) for g in args.only)]
             if not plans:
                 raise ConfigError("--only", f"no run matches {' '.join(args.only)}")
-        check_plans(grid, plans, base)
+        cpus = check_plans(grid, plans, base)
         out = Path(args.out) if args.out else Path(args.runs_dir) / f"grid-{grid.name}"
         if out.exists() and not out.is_dir():
             raise ConfigError("--out" if args.out else "--runs-dir", f"{out} is not a folder")
@@ -50,12 +58,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.dry_run:
         for plan in plans:
-            print(json.dumps({**plan.factors(), "overrides": list(plan.overrides)}))
+            print(json.dumps({**plan.factors(), "overrides": list(plan.overrides), "cpus": cpus[plan.name]}))
         return 0
-    runner = GridRunner(grid, plans, out, progress=not args.quiet)
     try:
-        summary = runner.run()
-    except GridConflict as exc:
+        summary = _run(args, grid, plans, out, cpus)
+    except (GridConflict, ClusterError, ConfigError) as exc:
         print(f"{parser.prog}: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -68,6 +75,24 @@ def main(argv: list[str] | None = None) -> int:
               f"{', failed: ' + ' '.join(summary['failed']) if summary.get('failed') else ''}; "
               f"table {summary['results']}")
     return 0 if summary["status"] == "completed" else 1
+
+
+def _run(args: argparse.Namespace, grid, plans, out: Path, cpus: dict[str, float]) -> dict:
+    """The grid on this machine, or (--cluster) as Ray tasks once the cluster is known to fit its runs."""
+    if args.cluster is None:
+        return GridRunner(grid, plans, out, progress=not args.quiet).run()
+    from zenfleet.cluster import RayRuns, connect
+
+    with connect(args.cluster) as cluster:
+        name = max(cpus, key=cpus.__getitem__)
+        if cpus[name] > cluster.largest_node_cpus:
+            what = "the value of cpus_per_run" if grid.cpus_per_run else (
+                "a fleet run's router, world and robot processes" if grid.mode == "fleet" else "a twin run")
+            raise ConfigError("grid.cpus_per_run", f"run {name} asks for {cpus[name]:g} CPUs ({what}) but the "
+                              f"largest node of the cluster at {args.cluster} has {cluster.largest_node_cpus:g}: "
+                              "start nodes with more (`ray start --num-cpus N`) or set cpus_per_run")
+        where = f"the Ray cluster at {args.cluster} ({cluster.nodes} nodes, {cluster.cpus:g} CPUs)"
+        return GridRunner(grid, plans, out, progress=not args.quiet, runs=RayRuns(out), cpus=cpus, where=where).run()
 
 
 if __name__ == "__main__":

@@ -16,12 +16,42 @@ from pathlib import Path
 import pandas as pd
 
 from zenfleet.analysis.robustness import normalise
+from zenfleet.cluster import RunOutcome
 from zenfleet.config import config_to_dict, dumps_toml
-from zenfleet.experiments.spec import GridConfig, RunPlan
+from zenfleet.experiments.spec import MAX_JOBS, GridConfig, RunPlan
 from zenfleet.experiments.table import read_run, results_row, write_table
+from zenfleet.proc import stop_groups
 from zenfleet.run_record import write_json_atomic
 
 RESULTS = "results.csv"
+GRID_RUN = "grid_run.json"  # in each run folder: the arguments the grid gave it, and where it ran
+STOP_GRACE_S = 20.0  # a stopped run's process group gets SIGKILL after this
+
+
+class LocalRuns:
+    """Each run as a child process of this one, in its own process group."""
+
+    def __init__(self):
+        self._procs: set[subprocess.Popen] = set()
+        self._lock = threading.Lock()
+
+    def run(self, name: str, argv: list[str], cpus: float) -> RunOutcome:
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+        proc = subprocess.Popen([sys.executable, "-m", "zenfleet", *argv], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+        with self._lock:
+            self._procs.add(proc)
+        try:
+            _, stderr = proc.communicate()
+        finally:
+            with self._lock:
+                self._procs.discard(proc)
+        return RunOutcome(proc.returncode, stderr or "", "", False)
+
+    def stop_all(self) -> None:
+        with self._lock:
+            procs = list(self._procs)
+        stop_groups(procs, STOP_GRACE_S)
 
 
 class GridConflict(RuntimeError):
@@ -32,13 +62,18 @@ class GridRunner:
     """One grid folder: grid.toml (the resolved grid), runs/<run>/ (each run's folder), results.csv (a row
     per run, rewritten after every run), normalisation.json and grid.json (progress and status)."""
 
-    def __init__(self, grid: GridConfig, plans: list[RunPlan], out: Path, jobs: int = 0, progress: bool = True):
+    def __init__(self, grid: GridConfig, plans: list[RunPlan], out: Path, jobs: int = 0, progress: bool = True,
+                 runs: LocalRuns | None = None, cpus: dict[str, float] | None = None, where: str = ""):
+        """`runs` runs one run (default: a local process); `cpus` the CPUs each run asks for (by name), `where`
+        says where they run (progress lines); with a cluster, `jobs` 0 means every run submitted at once."""
         self.grid, self.plans, self.out = grid, plans, Path(out)
-        self.jobs = jobs or grid.jobs or os.cpu_count() or 1
+        self.runs = runs or LocalRuns()
+        self.cpus = cpus or {}
+        self.where = where
+        local = isinstance(self.runs, LocalRuns)
+        self.jobs = max(1, jobs or grid.jobs or (os.cpu_count() if local else min(len(plans), MAX_JOBS)) or 1)
         self.progress = progress
         self.rows: dict[str, dict] = {}
-        self._procs: set[subprocess.Popen] = set()
-        self._lock = threading.Lock()
         self._stopping = False
 
     def argv(self, plan: RunPlan) -> list[str]:
@@ -73,8 +108,9 @@ class GridRunner:
                                "another --out, or delete them to rerun")
         skipped, started = len(self.plans) - len(todo), time.monotonic()
         self._status("running", skipped=skipped)
+        at_once = f"{self.jobs} at once" if not self.where else f"on {self.where}, {self.jobs} submitted at once"
         self._say(f"grid {self.grid.name}: {len(self.plans)} runs ({skipped} done already), {self.grid.mode} mode, "
-                  f"{self.jobs} at once")
+                  f"{at_once}")
         failed, done = [], 0
         previous = signal.signal(signal.SIGTERM, self._on_sigterm) if _main_thread() else None
         pool = ThreadPoolExecutor(self.jobs)
@@ -82,7 +118,7 @@ class GridRunner:
             futures = {pool.submit(self._run_one, plan): plan for plan in todo}
             for future in as_completed(futures):
                 plan = futures[future]
-                ok, figures = future.result()
+                ok, figures, node = future.result()
                 done += 1
                 if not ok:
                     failed.append(plan.name)
@@ -91,6 +127,7 @@ class GridRunner:
                 elapsed = time.monotonic() - started
                 eta = elapsed / done * (len(todo) - done)
                 result = f"score {figures['score']:.1f}" if ok else figures["status"]
+                result += f" on {node}" if node else ""
                 self._say(f"[{skipped + done}/{len(self.plans)}] {plan.name}: {result}; "
                           f"{elapsed / done:.1f} s/run, ETA {_hms(eta)}")
         except KeyboardInterrupt:
@@ -112,31 +149,26 @@ class GridRunner:
 
     # --- one run --------------------------------------------------------------------------------------
 
-    def _run_one(self, plan: RunPlan) -> tuple[bool, dict]:
+    def _run_one(self, plan: RunPlan) -> tuple[bool, dict, str]:
+        """(completed, the run's figures or its failure, the node it ran on: "" for this machine)."""
         folder = self.out / "runs" / plan.name
         if self._stopping:
-            return False, {"status": "interrupted"}
-        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
-        proc = subprocess.Popen([sys.executable, "-m", "zenfleet", *self.argv(plan)], stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
-        with self._lock:
-            self._procs.add(proc)
-        try:
-            _, stderr = proc.communicate()
-        finally:
-            with self._lock:
-                self._procs.discard(proc)
-        figures = read_run(folder)
-        if proc.returncode == 0 and figures is not None:
-            return True, figures
+            return False, {"status": "interrupted"}, ""
+        argv = self.argv(plan)
+        outcome = self.runs.run(plan.name, argv, self.cpus.get(plan.name, 1.0))
         folder.mkdir(parents=True, exist_ok=True)
-        (folder / "grid_stderr.txt").write_text(stderr or "")
-        lines = (stderr or "").strip().splitlines()
-        return False, {"status": "interrupted" if self._stopping else "failed", "returncode": proc.returncode,
-                       "error": lines[-1] if lines else ""}
+        write_json_atomic(folder / GRID_RUN, {"argv": argv, "node": outcome.node, "copied": outcome.copied})
+        figures = read_run(folder)
+        if outcome.returncode == 0 and figures is not None:
+            return True, figures, outcome.node
+        (folder / "grid_stderr.txt").write_text(outcome.stderr)
+        lines = outcome.stderr.strip().splitlines()
+        return False, {"status": "interrupted" if self._stopping else "failed", "returncode": outcome.returncode,
+                       "error": lines[-1] if lines else ""}, outcome.node
 
     def _same_argv(self, folder: Path, plan: RunPlan) -> bool:
-        """The run was made by this plan: its arguments match, the run folder compared as a resolved path."""
+        """The run was made by this plan: the arguments the grid gave it (grid_run.json; in folders of older
+        grids, the run's own argv) match, the run folder compared as a resolved path."""
         def canonical(argv: list[str]) -> list[str]:
             out = list(argv)
             if "--out" in out:
@@ -144,26 +176,17 @@ class GridRunner:
                 out[k] = str(Path(out[k]).resolve())
             return out
 
-        manifest = json.loads((folder / "manifest.json").read_text())
-        return canonical(manifest.get("argv", [])) == canonical(self.argv(plan))
+        given = folder / GRID_RUN
+        source = given if given.is_file() else folder / "manifest.json"
+        return canonical(json.loads(source.read_text()).get("argv", [])) == canonical(self.argv(plan))
 
     def _on_sigterm(self, signum, frame) -> None:
         raise KeyboardInterrupt
 
     def _stop_all(self) -> None:
-        """Ctrl-C or SIGTERM: every run's process group gets SIGTERM (runs close as interrupted), then KILL."""
+        """Ctrl-C or SIGTERM: every run is stopped (its process group gets SIGTERM, and closes as interrupted)."""
         self._stopping = True
-        with self._lock:
-            procs = list(self._procs)
-        for proc in procs:
-            _signal_group(proc, signal.SIGTERM)
-        deadline = time.monotonic() + 20
-        for proc in procs:
-            try:
-                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                _signal_group(proc, signal.SIGKILL)
-                proc.wait()
+        self.runs.stop_all()
 
     # --- outputs --------------------------------------------------------------------------------------
 
@@ -191,13 +214,6 @@ class GridRunner:
     def _say(self, line: str) -> None:
         if self.progress:
             print(line, file=sys.stderr, flush=True)
-
-
-def _signal_group(proc: subprocess.Popen, sig: int) -> None:
-    try:
-        os.killpg(proc.pid, sig)
-    except (ProcessLookupError, PermissionError):
-        pass
 
 
 def _main_thread() -> bool:

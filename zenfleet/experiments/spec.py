@@ -12,8 +12,9 @@ import numpy as np
 
 from zenfleet.comm.keys import check_run_id
 from zenfleet.config import ConfigError, config_from_dict, load_config
-from zenfleet.config.errors import FRACTION, POSITIVE, SEED, require, require_int
+from zenfleet.config.errors import FRACTION, POSITIVE, SEED, Range, require, require_int
 from zenfleet.config.schema import HIDDEN
+from zenfleet.fleet import fleet_processes
 from zenfleet.sim import POLICY_KINDS
 
 TOPOLOGIES = ("fc", "ring", "sw", "sw4", "mh", "rgg")
@@ -72,7 +73,8 @@ class GridConfig:
     set: tuple[str, ...] = ()  # overrides for every run
     sweeps: tuple[SweepConfig, ...] = ()  # crossed with each other and the cells
     day_effects: tuple[DayEffectConfig, ...] = ()
-    jobs: int = 0  # runs at once (0: the machine's cores)
+    jobs: int = 0  # runs at once (0: the machine's cores; on a cluster, every run submitted at once)
+    cpus_per_run: float = 0.0  # CPUs a run asks of a Ray cluster (0: a fleet's processes, 1 for a twin run)
 
     def validate(self) -> None:
         try:
@@ -91,6 +93,7 @@ class GridConfig:
         SEED.check(self.block_seed, "block_seed")
         POSITIVE.check(self.seconds, "seconds")  # as control steps: check_plans, with each run's ctrl_dt_s
         require_int(self.jobs, "jobs", 0, MAX_JOBS)
+        Range(0.0, 1024.0).check(self.cpus_per_run, "cpus_per_run")
         columns = [s.column for s in self.sweeps]
         require(len(set(columns)) == len(columns), "sweeps", f"two sweeps share a column name: {columns}")
         runs = math.prod([len(self.topologies), len(self.hidden), self.replicates,
@@ -172,9 +175,11 @@ def expand(grid: GridConfig, base_dir: Path = Path(".")) -> list[RunPlan]:
     return plans
 
 
-def check_plans(grid: GridConfig, plans: list[RunPlan], base_dir: Path = Path(".")) -> None:
-    """Resolve every run's configuration now, so a bad grid fails before the first process starts."""
+def check_plans(grid: GridConfig, plans: list[RunPlan], base_dir: Path = Path(".")) -> dict[str, float]:
+    """Resolve every run's configuration now, so a bad grid fails before the first process starts. Returns the
+    CPUs each run asks of a cluster, by run name."""
     base = resolve_path(base_dir, grid.config) or None
+    cpus = {}
     for plan in plans:
         try:
             check_run_id(plan.name)  # the run's folder, and its run id
@@ -189,6 +194,8 @@ def check_plans(grid: GridConfig, plans: list[RunPlan], base_dir: Path = Path(".
             raise ConfigError(key, f"{exc.message} (run {plan.name})") from None
         if plan.policy not in POLICY_KINDS and not Path(plan.policy).is_file():
             raise ConfigError("grid.policy", f"checkpoint not found: {plan.policy} (run {plan.name})")
+        cpus[plan.name] = grid.cpus_per_run or (fleet_processes(cfg) if grid.mode == "fleet" else 1.0)
+    return cpus
 
 
 def _day_overrides(grid: GridConfig) -> list[tuple[str, ...]]:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from zenfleet.fleet.forkserver import ForkedProcess, ForkServer, NoReply, can_fork
-from zenfleet.proc import SUPERVISOR_ENV
+from zenfleet.proc import SUPERVISOR_ENV, signal_group
 
 CHILD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
 
@@ -179,17 +179,17 @@ class Children:
 
     def signal(self, name: str, sig: int) -> None:
         """Send `sig` to a child's process group (fault injection: SIGKILL, SIGSTOP, SIGCONT)."""
-        _signal_group(self.children[name].proc, sig)
+        signal_group(self.children[name].proc, sig)
 
     def stop(self, name: str, grace_s: float = 3.0) -> None:
         """SIGTERM to the child's process group, SIGKILL after grace_s."""
         child = self.children[name]
         child.expected_exit = True
-        _signal_group(child.proc, signal.SIGTERM)
+        signal_group(child.proc, signal.SIGTERM)
         try:
             child.proc.wait(grace_s)
         except subprocess.TimeoutExpired:
-            _signal_group(child.proc, signal.SIGKILL)
+            signal_group(child.proc, signal.SIGKILL)
             child.proc.wait()
 
     def stop_all(self, order: list[str] | None = None, grace_s: float = 3.0) -> None:
@@ -197,26 +197,19 @@ class Children:
         live = [n for n in names if self.children[n].proc.poll() is None]
         for n in live:
             self.children[n].expected_exit = True
-            _signal_group(self.children[n].proc, signal.SIGTERM)
+            signal_group(self.children[n].proc, signal.SIGTERM)
         deadline = time.monotonic() + grace_s
         for n in live:
             proc = self.children[n].proc
             try:
                 proc.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                _signal_group(proc, signal.SIGKILL)
+                signal_group(proc, signal.SIGKILL)
                 proc.wait()
         for c in self.children.values():  # stragglers of any group (a child's own children)
-            _signal_group(c.proc, signal.SIGKILL)
+            signal_group(c.proc, signal.SIGKILL)
             if c.proc.stdout:
                 c.proc.stdout.close()
-
-
-def _signal_group(proc: subprocess.Popen | ForkedProcess, sig: int) -> None:
-    try:
-        os.killpg(proc.pid, sig)
-    except (ProcessLookupError, PermissionError):
-        pass
 
 
 def _kill_and_reap(pid: int) -> None:

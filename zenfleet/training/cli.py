@@ -5,8 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
+from zenfleet.cluster import ADDRESS_HELP, ClusterError, check_address
 from zenfleet.config import Config, config_to_dict, dumps_toml, load_config
 from zenfleet.config.cli import add_config_args, report_config_error
 from zenfleet.config.errors import ConfigError
@@ -21,6 +24,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--hidden", type=int, help="policy width H (= --set policy.hidden=...)")
     parser.add_argument("--steps", type=int, help="env steps to train (= --set train.steps=...; default 2e6)")
     parser.add_argument("--envs", type=int, help="fleets stepped together (= --set train.n_envs=...)")
+    parser.add_argument("--workers", type=int, help="rollout workers sharing the fleets (= --set train.workers=...)")
+    parser.add_argument("--cluster", metavar="ADDRESS", help=f"rollout workers as actors on a Ray cluster: "
+                                                              f"{ADDRESS_HELP} (default: in this process)")
     parser.add_argument("--out", metavar="DIR", help="the training run folder (default: RUNS_DIR/<run id>)")
     parser.add_argument("--runs-dir", default="runs", help="where run folders go (default: ./runs)")
     parser.add_argument("--run-id", help="name of the run folder")
@@ -42,14 +48,23 @@ def resolve(args: argparse.Namespace) -> Config:
         shorthand.append(("--steps", f"train.steps={args.steps}"))
     if args.envs is not None:
         shorthand.append(("--envs", f"train.n_envs={args.envs}"))
+    if args.workers is not None:
+        shorthand.append(("--workers", f"train.workers={args.workers}"))
+    if args.cluster is not None:
+        try:
+            check_address(args.cluster)
+        except ValueError as exc:
+            raise ConfigError("--cluster", str(exc)) from None
     if args.viz:
         mode, *rest = args.viz
         shorthand.append(("--viz", f"viz.mode={json.dumps(mode)}"))
         if rest:
             shorthand.append(("--viz", f"viz.url={json.dumps(rest[0])}"))
     if args.resume:
-        if args.config or args.overrides or args.topology or args.hidden is not None or args.seed is not None:
-            raise ConfigError("--resume", "--resume takes the run's own config; only --steps and --viz may change")
+        if (args.config or args.overrides or args.topology or args.hidden is not None or args.seed is not None
+                or args.workers is not None or args.envs is not None):
+            raise ConfigError("--resume", "--resume takes the run's own config; only --steps, --viz and --cluster "
+                                          "may change")
         if not (Path(args.resume) / CONFIG).is_file():
             raise ConfigError("--resume", f"no training run at {args.resume}")
         args.config = str(Path(args.resume) / CONFIG)
@@ -66,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     argv = list(sys.argv[1:] if argv is None else argv)
+    run_id = run_dir = None
     try:
         cfg = resolve(args)
         if not args.resume:
@@ -75,30 +91,15 @@ def main(argv: list[str] | None = None) -> int:
         VizPlan.check(cfg)  # a viewer that cannot start fails before the run folder exists
     except ConfigError as exc:
         return report_config_error(parser.prog, exc)
-    from zenfleet.training.trainer import Trainer
-
-    interrupt_on_sigterm()
     try:
-        if args.resume:
-            record = RunRecord.reopen(args.resume, ["train", *argv])
-            if cfg != load_config(Path(args.resume) / CONFIG):  # --steps or --viz changed: keep the new config
-                (record.path / CONFIG).write_text(dumps_toml(config_to_dict(cfg)))
-                record.update_manifest(config=config_to_dict(cfg))
-        else:
-            record = RunRecord("train", cfg, ["train", *argv], run_id=run_id, path=run_dir,
-                               extra={"kind": "training"})
-    except OSError as exc:  # not empty, or not writable
+        with _cluster(args.cluster, cfg) as on_cluster:  # a cluster that cannot take it fails before the folder
+            result = _train(args, argv, cfg, run_id, run_dir, on_cluster)
+    except (ClusterError, ConfigError) as exc:
         print(f"{parser.prog}: {exc}", file=sys.stderr)
         return 2
-    recorder = _recorder(cfg, record)
-    with record:
-        try:
-            trainer = Trainer(cfg, record, recorder, progress=not args.quiet)
-            result = trainer.train()
-        finally:
-            if recorder is not None:
-                recorder.close()
-        record.manifest["summary"] = result
+    except OSError as exc:  # the run folder: not empty, or not writable
+        print(f"{parser.prog}: {exc}", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(result, indent=2))
     else:
@@ -108,6 +109,49 @@ def main(argv: list[str] | None = None) -> int:
               f"{e['score']:.1f}, transport {e['transport']:.2f}, map {e['map_accuracy']:.1f} %, energy "
               f"{e['energy_j']:.1f} J\n  checkpoint: {result['policy']}")
     return 0
+
+
+def _train(args: argparse.Namespace, argv: list[str], cfg: Config, run_id: str | None, run_dir: Path | None,
+           on_cluster: bool) -> dict:
+    """The training run: its folder (new, or reopened with --resume), the trainer, the summary."""
+    from zenfleet.training.trainer import Trainer
+
+    interrupt_on_sigterm()
+    if args.resume:
+        record = RunRecord.reopen(args.resume, ["train", *argv])
+        if cfg != load_config(Path(args.resume) / CONFIG):  # --steps or --viz changed: keep the new config
+            (record.path / CONFIG).write_text(dumps_toml(config_to_dict(cfg)))
+            record.update_manifest(config=config_to_dict(cfg))
+    else:
+        record = RunRecord("train", cfg, ["train", *argv], run_id=run_id, path=run_dir, extra={"kind": "training"})
+    recorder = _recorder(cfg, record)
+    with record:
+        try:
+            trainer = Trainer(cfg, record, recorder, progress=not args.quiet, cluster=on_cluster)
+            result = trainer.train()
+        finally:
+            if recorder is not None:
+                recorder.close()
+        record.manifest["summary"] = result
+    return result
+
+
+@contextmanager
+def _cluster(address: str | None, cfg: Config) -> Iterator[bool]:
+    """Whether the rollout workers are Ray actors: inside, this process drives the cluster at `address`."""
+    if address is None:
+        yield False
+        return
+    from zenfleet.cluster import connect
+
+    with connect(address) as cluster:
+        need = cfg.train.workers * cfg.train.threads
+        if cfg.train.threads > cluster.largest_node_cpus or need > cluster.cpus:
+            raise ConfigError("train.workers", f"{cfg.train.workers} rollout workers of train.threads = "
+                              f"{cfg.train.threads} CPUs need {need} CPUs, {cfg.train.threads} on one node; the "
+                              f"cluster at {address} has {cluster.cpus:g} ({cluster.largest_node_cpus:g} on its "
+                              "largest node)")
+        yield True
 
 
 def _recorder(cfg: Config, record: RunRecord):

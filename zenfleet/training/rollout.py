@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 import torch
@@ -17,6 +17,46 @@ def training_config(cfg: Config) -> Config:
     """The world as training sees it: episodes of train.episode_steps (0: the world's own length)."""
     steps = cfg.train.episode_steps or cfg.world.episode_steps
     return replace(cfg, world=replace(cfg.world, episode_steps=steps))
+
+
+def worker_rng(condition_seed: int, worker: int) -> np.random.Generator:
+    """Rollout worker k's stream (its training episodes and action sampling), derived from the condition seed;
+    worker 0's is the stream of a run with one worker, so one worker anywhere trains exactly the same."""
+    return np.random.default_rng([condition_seed, 2] if worker == 0 else [condition_seed, 2, worker])
+
+
+def worker_config(cfg: Config) -> Config:
+    """One rollout worker's share of the fleets: train.n_envs / train.workers of them."""
+    tc = cfg.train
+    return replace(cfg, train=replace(tc, n_envs=tc.n_envs // tc.workers))
+
+
+def merge(parts: list[tuple[Batch, dict]]) -> tuple[Batch, dict]:
+    """The workers' rollouts as one: their samples in worker order, the means of their (equal-sized) statistics."""
+    if len(parts) == 1:
+        return parts[0]
+    batch = Batch(*(np.concatenate([getattr(b, f.name) for b, _ in parts]) for f in fields(Batch)))
+    return batch, {k: float(np.mean([info[k] for _, info in parts])) for k in parts[0][1]}
+
+
+class Collectors:
+    """train.workers Collectors, each with its share of the fleets and its own stream, played one after the other
+    in this process: what that many rollout workers on a cluster (zenfleet.cluster.RayCollectors) compute."""
+
+    def __init__(self, cfg: Config, policy: torch.nn.Module, critic: torch.nn.Module,
+                 rngs: list[np.random.Generator]):
+        share = worker_config(cfg)
+        self.rngs = rngs
+        self.parts = [Collector(share, policy, critic, rng) for rng in rngs]
+        self.episodes: list[dict] = []
+
+    def collect(self, steps: int) -> tuple[Batch, dict]:
+        results = [c.collect(steps) for c in self.parts]
+        self.episodes = [e for c in self.parts for e in c.episodes]
+        return merge(results)
+
+    def rng_states(self) -> list[dict]:
+        return [r.bit_generator.state for r in self.rngs]
 
 
 class Collector:

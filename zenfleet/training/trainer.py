@@ -21,7 +21,7 @@ from zenfleet.robot_io.observation_spec import OBS_DIM
 from zenfleet.run_record import RunRecord
 from zenfleet.training.evaluate import SUMMARY, evaluate, summarise
 from zenfleet.training.ppo import condition_seed, init_critic, lr_factor, make_optimizer, state_dim, update
-from zenfleet.training.rollout import Collector
+from zenfleet.training.rollout import Collectors, worker_rng
 
 POLICY = "policy.npz"  # the latest checkpoint: `zenfleet sim/run --policy RUN/policy.npz`
 STATE = "train_state.pt"  # everything resume needs
@@ -42,7 +42,8 @@ class Trainer:
     train.eval_seeds (disjoint from training's random episode seeds) at env step 0, every
     train.eval_every_steps and at the end."""
 
-    def __init__(self, cfg: Config, record: RunRecord, recorder=None, progress: bool = True):
+    def __init__(self, cfg: Config, record: RunRecord, recorder=None, progress: bool = True, cluster: bool = False):
+        """`cluster`: the rollout workers are Ray actors (this process a driver of zenfleet.cluster.connect)."""
         self.cfg, self.tc, self.record, self.recorder, self.show = cfg, cfg.train, record, recorder, progress
         self.seed = condition_seed(self.tc.master_seed, cfg.topology.name, cfg.policy.hidden)
         torch.manual_seed(self.seed)
@@ -56,12 +57,18 @@ class Trainer:
         self.update_idx = self.env_steps = self.episodes = 0
         self.wall_s = 0.0
         self.rng = np.random.default_rng([self.seed, 1])  # minibatch order
-        self.env_rng = np.random.default_rng([self.seed, 2])  # training episodes and action sampling
+        # training episodes and action sampling: a stream per rollout worker
+        self.env_rngs = [worker_rng(self.seed, k) for k in range(self.tc.workers)]
         self.curve: list[dict] = []  # evaluation summaries
         self.path = Path(record.path)
         if (self.path / STATE).is_file():
             self._load_state()
-        self.collector = Collector(cfg, self.policy, self.critic, self.env_rng)
+        if cluster:
+            from zenfleet.cluster import RayCollectors
+
+            self.collector = RayCollectors(cfg, self.policy, self.critic, self.env_rngs)
+        else:
+            self.collector = Collectors(cfg, self.policy, self.critic, self.env_rngs)
 
     def _initial_policy(self) -> PolicyNet:
         """Fresh weights of the condition seed, or (fine-tuning) the checkpoint in policy.path."""
@@ -180,7 +187,7 @@ class Trainer:
         state = {"policy": self.policy.state_dict(), "critic": self.critic.state_dict(),
                  "optimizer": self.opt.state_dict(), "update_idx": self.update_idx, "env_steps": self.env_steps,
                  "episodes": self.episodes, "wall_s": self.wall_s, "curve": self.curve,
-                 "rng": self.rng.bit_generator.state, "env_rng": self.env_rng.bit_generator.state}
+                 "rng": self.rng.bit_generator.state, "env_rngs": self.collector.rng_states()}
         _atomic(self.path / STATE, lambda p: torch.save(state, p))
         self.record.event("checkpoint", self.update_idx, env_steps=self.env_steps)
 
@@ -194,7 +201,11 @@ class Trainer:
         self.update_idx, self.env_steps, self.episodes = state["update_idx"], state["env_steps"], state["episodes"]
         self.wall_s, self.curve = state["wall_s"], state["curve"]
         self.rng.bit_generator.state = state["rng"]
-        self.env_rng.bit_generator.state = state["env_rng"]
+        saved = state["env_rngs"] if "env_rngs" in state else [state["env_rng"]]  # older states: one stream
+        if len(saved) != len(self.env_rngs):
+            raise ValueError(f"the run was trained with {len(saved)} rollout workers, not {len(self.env_rngs)}")
+        for rng, saved_state in zip(self.env_rngs, saved, strict=True):
+            rng.bit_generator.state = saved_state
         for name in (TRAIN_CSV, EVAL_CSV):  # rows logged after the saved state are logged again
             _truncate_after(self.path / name, self.env_steps)
 

@@ -1,8 +1,15 @@
-"""FleetEnv: the in-process twin of one fleet, with PettingZoo parallel-API semantics.
+"""FleetEnv: the in-process twin of one fleet, a PettingZoo ParallelEnv with gymnasium spaces.
 
-`possible_agents` are all robots, `agents` the live ones (dropout removes them). `reset(seed)` and
-`step(actions)` return per-agent dicts; `state()` is the centralised critic's input: every robot's
-observation (zeros for dropped robots) and the flattened current adjacency, N*81 + N*N floats (910 for 10).
+`possible_agents` are all robots, `agents` the live ones. `reset(seed)` and `step(actions)` return per-agent
+dicts; each agent observes the 81-dim Box of observation_spec (bounds from its LAYOUT, float32) and acts in
+Discrete(5). `state()` is the centralised critic's input (`state_space`): every robot's observation (zeros for
+dropped robots) and the flattened current adjacency, N*81 + N*N floats (910 for 10).
+
+Dropout the PettingZoo way: a robot that drops out (a scheduled kill or hang) is terminated in the dicts of the
+step it drops out in (after `drop()` between steps: of the next step), with its last observation, and then
+leaves `agents`; `possible_agents` never changes. A revive or a hang's end brings a robot back into `agents`,
+which PettingZoo's parallel_api_test forbids ("agent cannot be revived once dead"): schedules with them are
+outside its contract.
 
 Messages travel through LocalTransport and the same ReceivePath (fault hook, validation, ledger, energy)
 the Zenoh transport uses. Reward (team, the same for every agent): the step's change of the composite
@@ -15,10 +22,13 @@ A one-fleet FleetBatch underneath: the twin and the batched trainer run the same
 from __future__ import annotations
 
 import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
 
 from zenfleet.comm.receive import LinkFilter
 from zenfleet.config.schema import Config
-from zenfleet.robot_io.observation_spec import OBS_DIM
+from zenfleet.robot_io.actions import N_ACTIONS
+from zenfleet.robot_io.observation_spec import OBS_DIM, OBS_HIGH, OBS_LOW
 from zenfleet.twin.fleet_batch import STOP, FleetBatch
 
 
@@ -26,8 +36,21 @@ def agent_name(i: int) -> str:
     return f"robot_{i}"
 
 
-class FleetEnv:
-    metadata = {"name": "zenfleet_fleet_v1"}
+def observation_box() -> spaces.Box:
+    """One robot's observation space: the documented per-entry bounds of observation_spec.LAYOUT."""
+    return spaces.Box(OBS_LOW.astype(np.float32), OBS_HIGH.astype(np.float32), dtype=np.float32)
+
+
+def state_box(n: int) -> spaces.Box:
+    """The critic state's space for n robots: n observation boxes, then the n x n adjacency in [0, 1]."""
+    low = np.concatenate([np.tile(OBS_LOW, n), np.zeros(n * n)]).astype(np.float32)
+    high = np.concatenate([np.tile(OBS_HIGH, n), np.ones(n * n)]).astype(np.float32)
+    return spaces.Box(low, high, dtype=np.float32)
+
+
+class FleetEnv(ParallelEnv[str, np.ndarray, int]):
+    metadata = {"name": "zenfleet_fleet_v1", "render_modes": []}
+    render_mode = None
 
     def __init__(self, cfg: Config, link_filter: LinkFilter | None = None):
         """`link_filter` replaces the configured link faults (faults.*) as the receive path's fault hook."""
@@ -35,11 +58,25 @@ class FleetEnv:
         self.core = FleetBatch(cfg, n_envs=1, link_filters=(lambda b: link_filter) if link_filter else None)
         self.n = cfg.world.n_robots
         self.possible_agents = [agent_name(i) for i in range(self.n)]
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
+        # The agents the caller was last told are live: drop() leaves its robots here so that the next step
+        # reports them terminated (a consumer learns of a dropout only from the step dicts).
+        self._reported: set[str] = set()
         self.observation_dim = OBS_DIM
         self.state_dim = self.n * OBS_DIM + self.n * self.n
+        # Built once: PettingZoo requires the same space object on every call (seeding an action space sticks).
+        self.observation_spaces = {a: observation_box() for a in self.possible_agents}
+        self.action_spaces = {a: spaces.Discrete(N_ACTIONS) for a in self.possible_agents}
+        self.state_space = state_box(self.n)
         self.topology = self.core.topology
         self.brains = self.core.brains
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Discrete:
+        return self.action_spaces[agent]
 
     # views of fleet 0 of the core
     @property
@@ -83,18 +120,25 @@ class FleetEnv:
         dropped = options.get("dropped")
         self.core.reset([seed], dropped=[None if dropped is None else list(dropped)], **poses)
         self.agents = [agent_name(i) for i in np.flatnonzero(self.alive)]
+        self._reported = set(self.agents)
         return self._per_agent(self.obs), {a: {} for a in self.agents}
 
     def step(self, actions: dict, intents: dict | None = None):
-        """Actions (and optionally intents: the box each robot works on) by agent name, for live agents."""
+        """Actions (and optionally intents: the box each robot works on) by agent name. An action for an agent
+        that has dropped out is ignored: consumers that batch a fixed group of agents (TorchRL, with a mask)
+        send one for every possible agent."""
         if not self.agents:
             raise RuntimeError("no live agents: call reset()")
         acts = np.full(self.n, STOP, dtype=np.int64)
         intent = np.full(self.n, -1, dtype=np.int64)
         for name, a in actions.items():
-            i = self.possible_agents.index(name)
+            i = self._index.get(name)
+            if i is None:
+                raise ValueError(f"{name!r} is not one of {self.possible_agents}")
             if not self.alive[i]:
-                raise ValueError(f"{name} has dropped out and cannot act")
+                continue
+            if not self.action_spaces[name].contains(int(a)):
+                raise ValueError(f"the action of {name} must be an integer in [0, {N_ACTIONS}) (got {a!r})")
             acts[i] = int(a)
             if intents and name in intents:
                 intent[i] = int(intents[name])
@@ -102,28 +146,36 @@ class FleetEnv:
 
     def step_arrays(self, acts: np.ndarray, intent: np.ndarray | None = None, forget: np.ndarray | None = None):
         """step() with actions as an (N,) array indexed by robot id (dropped robots' entries are ignored), and
-        optionally a controller's intents and stale box beliefs (its Decision)."""
+        optionally a controller's intents and stale box beliefs (its Decision). The dicts hold the agents live
+        before the step and those a revive brought back; one that dropped out is terminated in them."""
         out = self.core.step(np.asarray(acts)[None], None if intent is None else np.asarray(intent)[None],
                              None if forget is None else np.asarray(forget)[None])
-        agents = self.agents
         reward, term, trunc = float(out.reward[0]), bool(out.terminated[0]), bool(out.truncated[0])
-        observations = self._per_agent(self.obs)
-        infos = {a: {"events": out.events[0]} for a in agents}
+        alive, obs = self.alive, self.obs
+        listed = [(a, i) for a, i in self._index.items() if alive[i] or a in self._reported]
+        observations = {a: obs[i] for a, i in listed}
+        terminated = {a: term or not alive[i] for a, i in listed}
+        infos = {a: {"events": out.events[0]} for a, _ in listed}
         if term or trunc:
             self.agents = []
             self.finish()
         else:  # live robot faults (kill, hang, revive) change who is live
-            self.agents = [agent_name(i) for i in np.flatnonzero(self.alive)]
-        return (observations, {a: reward for a in agents}, {a: term for a in agents}, {a: trunc for a in agents},
-                infos)
+            self.agents = [agent_name(i) for i in np.flatnonzero(alive)]
+        self._reported = set(self.agents)
+        return observations, {a: reward for a in observations}, terminated, {a: trunc for a in observations}, infos
 
     def state(self) -> np.ndarray:
         return self.core.states()[0]
 
+    def render(self) -> None:
+        """Nothing to draw here: the twin is watched through Rerun (twin.runner records it)."""
+        return None
+
     def drop(self, ids) -> None:
-        """Robots `ids` drop out now: no actions, no messages; the topology is rebuilt per dropout_mode."""
+        """Robots `ids` drop out now: no actions, no messages; the topology is rebuilt per dropout_mode. They
+        leave `agents` at once and the next step reports them terminated."""
         self.core.drop(0, ids)
-        self.agents = [a for a in self.agents if self.alive[self.possible_agents.index(a)]]
+        self.agents = [a for a in self.agents if self.alive[self._index[a]]]
 
     def map_accuracy(self) -> np.ndarray:
         return self.core.map_accuracy(0)

@@ -1,0 +1,50 @@
+"""zenfleet.cluster's pure parts: Ray addresses, run-folder archives, and the one-node `local` cluster."""
+
+from __future__ import annotations
+
+import io
+import os
+import tarfile
+
+import pytest
+
+from zenfleet.cluster import ClusterError, _reachable, check_address, pack, unpack
+from zenfleet.proc import free_port
+
+
+@pytest.mark.parametrize("address", ["auto", "local", "127.0.0.1:6379", "head-1.lab.example:6379",
+                                     "ray://10.0.0.5:10001", "[::1]:6379"])
+def test_ray_addresses_in_every_documented_form_are_accepted(address):
+    assert check_address(address) == address
+
+
+@pytest.mark.parametrize("address", ["", "nowhere", "ray://", "host:", ":6379", "host:0", "host:65536",
+                                     "http://host:6379", "host:6379/x", "a b:1"])
+def test_malformed_addresses_are_refused_with_the_forms(address):
+    with pytest.raises(ValueError, match="not a Ray address: use auto, local"):
+        check_address(address)
+
+
+def test_an_address_where_nothing_listens_fails_fast():
+    port = free_port()
+    with pytest.raises(ClusterError, match=f"nothing answers at 127.0.0.1:{port}"):
+        _reachable(f"127.0.0.1:{port}", timeout_s=2.0)
+
+
+def test_a_run_folder_survives_the_archive_and_nothing_escapes_it(tmp_path):
+    run = tmp_path / "run"
+    (run / "logs").mkdir(parents=True)
+    (run / "manifest.json").write_text('{"status": "completed"}')
+    (run / "logs" / "world.log").write_bytes(os.urandom(4096))
+    back = tmp_path / "back"
+    unpack(pack(run), back)
+    assert (back / "manifest.json").read_text() == '{"status": "completed"}'
+    assert (back / "logs" / "world.log").read_bytes() == (run / "logs" / "world.log").read_bytes()
+    evil = io.BytesIO()
+    with tarfile.open(fileobj=evil, mode="w:gz") as tar:
+        info = tarfile.TarInfo("../outside.txt")
+        info.size = 1
+        tar.addfile(info, io.BytesIO(b"x"))
+    with pytest.raises(tarfile.TarError):
+        unpack(evil.getvalue(), tmp_path / "evil")
+    assert not (tmp_path / "outside.txt").exists()

@@ -1,0 +1,314 @@
+"""Ray, imported here only: the cluster connection, grid runs as tasks, rollout workers as actors."""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tarfile
+import tempfile
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager, redirect_stdout
+from dataclasses import dataclass
+from pathlib import Path
+
+from zenfleet.proc import PR_SET_PDEATHSIG, stop_groups
+
+ADDRESS_HELP = "auto, local, ray://HOST:PORT (Ray Client) or HOST:PORT (the head's GCS)"
+_HOST_PORT = re.compile(r"(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]{1,253}):(?P<port>[0-9]{1,5})")
+TOKEN = ".cluster-token"  # in the grid folder: a node that reads the same token shares the driver's filesystem
+PRIVATE_FS_ENV = "ZENFLEET_NODE_PRIVATE_FS"  # "1" on a node: treat it as sharing no files with the driver (copy)
+RUN_RETRIES = 2  # a run whose node or worker died is started again elsewhere this many times
+STOP_GRACE_S = 20.0  # a stopped run gets SIGTERM, then SIGKILL after this
+
+
+class ClusterError(RuntimeError):
+    """The cluster cannot be reached or cannot take the work (a user-facing message, no traceback)."""
+
+
+def check_address(address: str) -> str:
+    """`address` if it is one of ADDRESS_HELP's forms, else ValueError naming what is wrong."""
+    if address in ("auto", "local"):
+        return address
+    rest = address.removeprefix("ray://")
+    match = _HOST_PORT.fullmatch(rest)
+    if match is None or not 1 <= int(match["port"]) <= 65535:
+        raise ValueError(f"{address!r} is not a Ray address: use {ADDRESS_HELP}")
+    return address
+
+
+def _reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Fail fast where nothing listens (ray.init would retry for minutes)."""
+    match = _HOST_PORT.fullmatch(address.removeprefix("ray://"))
+    host, port = match["host"].strip("[]"), int(match["port"])
+    try:
+        socket.create_connection((host, port), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ClusterError(f"nothing answers at {host}:{port} ({exc.strerror or exc}): is the Ray head running "
+                           f"there (`ray start --head`)?") from None
+
+
+@dataclass(frozen=True)
+class ClusterInfo:
+    address: str
+    nodes: int  # alive nodes
+    cpus: float  # CPUs of all alive nodes
+    largest_node_cpus: float
+
+
+def _info(address: str) -> ClusterInfo:
+    import ray
+
+    alive = [n for n in ray.nodes() if n.get("Alive")]
+    cpus = [float(n.get("Resources", {}).get("CPU", 0.0)) for n in alive]
+    return ClusterInfo(address, len(alive), sum(cpus), max(cpus, default=0.0))
+
+
+@contextmanager
+def connect(address: str) -> Iterator[ClusterInfo]:
+    """This process as a Ray driver of the cluster at `address` (`local`: a private one-node Ray on this machine,
+    bound to loopback, with a CPU per core); disconnected (and `local` stopped) on leaving."""
+    check_address(address)
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage reports from a research tool
+    if address == "local":
+        # Read once, at Ray's import: without cluster support a node takes 127.0.0.1 rather than the host's address.
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    elif address != "auto":
+        _reachable(address)
+    import ray
+
+    kwargs = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+    try:
+        if address == "local":
+            ray.init(num_cpus=os.cpu_count() or 1, **kwargs)
+        else:
+            ray.init(address=address, **{k: v for k, v in kwargs.items() if k != "include_dashboard"})
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        raise ClusterError(f"could not join the Ray cluster at {address}: {exc}") from None
+    try:
+        # Ray prints what it hears of the cluster (a node that died, ...) on stdout: stderr keeps stdout the
+        # command's own (--json).
+        with redirect_stdout(sys.stderr):
+            yield _info(address)
+    finally:
+        ray.shutdown()
+
+
+# --- grid runs as tasks -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """What became of one run on the cluster."""
+
+    returncode: int | None  # None: it never finished (its node died past the retries, or it was cancelled)
+    stderr: str
+    node: str  # the node's address ("" if unknown)
+    copied: bool  # the run folder came back through Ray (the node does not share the driver's filesystem)
+
+
+class RayRuns:
+    """Runs of one grid folder as Ray tasks, each asking for its CPUs. A node that sees the grid folder (same
+    token) writes into it; any other (or one started with ZENFLEET_NODE_PRIVATE_FS=1) writes a scratch folder
+    that comes back as an archive and is unpacked in its place. Input files (--policy, --config) are used in
+    place where the node has the same bytes at the same path, else shipped through Ray's object store."""
+
+    def __init__(self, grid_dir: Path):
+        import ray
+
+        self._ray = ray
+        self.grid_dir = Path(grid_dir).resolve()
+        self.grid_dir.mkdir(parents=True, exist_ok=True)
+        self.token = os.urandom(16).hex()
+        (self.grid_dir / TOKEN).write_text(self.token)
+        self._task = ray.remote(execute_run)
+        self._files: dict[str, tuple[str, object]] = {}  # path -> (sha256, object ref of its bytes)
+        self._refs: set = set()
+        self._lock = threading.Lock()
+        self._stopping = False
+
+    def run(self, name: str, argv: list[str], cpus: float) -> RunOutcome:
+        """Run `zenfleet ARGV` (its --out is grid_dir/runs/NAME) on the cluster; blocks until it is done."""
+        ray = self._ray
+        if self._stopping:
+            return RunOutcome(None, "interrupted before it started", "", False)
+        files = {arg: self._shipped(arg) for flag, arg in zip(argv, argv[1:], strict=False)
+                 if flag in ("--policy", "--config") and Path(arg).is_file()}
+        ref = self._task.options(num_cpus=cpus, max_retries=RUN_RETRIES, retry_exceptions=False,
+                                 name=f"zenfleet-run-{name}").remote(argv, name, str(self.grid_dir), self.token, files)
+        with self._lock:
+            self._refs.add(ref)
+        try:
+            result = ray.get(ref)
+        except ray.exceptions.TaskCancelledError:
+            return RunOutcome(None, "interrupted: the grid was stopped", "", False)
+        except ray.exceptions.RayError as exc:  # the node or worker died more often than the retries
+            return RunOutcome(None, f"the run was lost on the cluster: {type(exc).__name__}: {exc}", "", False)
+        finally:
+            with self._lock:
+                self._refs.discard(ref)
+        if result["archive"] is not None:
+            folder = self.grid_dir / "runs" / name
+            shutil.rmtree(folder, ignore_errors=True)
+            unpack(result["archive"], folder)
+        return RunOutcome(result["returncode"], result["stderr"], result["node"], result["archive"] is not None)
+
+    def _shipped(self, path: str) -> tuple[str, object]:
+        with self._lock:
+            if path not in self._files:
+                data = Path(path).read_bytes()
+                self._files[path] = (hashlib.sha256(data).hexdigest(), self._ray.put(data))
+            return self._files[path]
+
+    def stop_all(self) -> None:
+        """Cancel every run: a running one gets KeyboardInterrupt in its task, which stops its process group."""
+        self._stopping = True
+        with self._lock:
+            refs = list(self._refs)
+        for ref in refs:
+            self._ray.cancel(ref)
+
+
+def execute_run(argv: list[str], name: str, grid_dir: str, token: str, files: dict) -> dict:
+    """A Ray task: `python -m zenfleet ARGV` on this node, its process group stopped if the task is cancelled
+    and killed by the kernel if this worker dies. Returns the exit status, stderr, this node's address and
+    (where this node does not share the grid folder) the run folder as an archive."""
+    import ray
+
+    private = os.environ.get(PRIVATE_FS_ENV) == "1"
+    shared = not private and _reads(Path(grid_dir) / TOKEN) == token
+    scratch = Path(tempfile.mkdtemp(prefix="zenfleet-run-"))
+    try:
+        out = Path(grid_dir) / "runs" / name if shared else scratch / name
+        shutil.rmtree(out, ignore_errors=True)  # a retried run starts afresh
+        argv = _replace(argv, "--out", str(out))
+        for path, (digest, ref) in files.items():
+            if private or not _same_bytes(Path(path), digest):
+                local = scratch / "inputs" / digest / Path(path).name
+                local.parent.mkdir(parents=True, exist_ok=True)
+                local.write_bytes(ray.get(ref))
+                argv = [str(local) if a == path else a for a in argv]
+        proc = subprocess.Popen([sys.executable, "-m", "zenfleet", *argv], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, start_new_session=True, preexec_fn=_die_with_parent,
+                                env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+        try:
+            _, stderr = proc.communicate()
+        except BaseException:  # cancelled (KeyboardInterrupt) or the worker is going down
+            stop_groups([proc], STOP_GRACE_S)
+            raise
+        archive = None if shared or not out.exists() else pack(out)
+        return {"returncode": proc.returncode, "stderr": stderr or "", "node": ray.util.get_node_ip_address(),
+                "archive": archive}
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _replace(argv: list[str], flag: str, value: str) -> list[str]:
+    out = list(argv)
+    out[out.index(flag) + 1] = value
+    return out
+
+
+def _reads(path: Path) -> str:
+    try:
+        return path.read_text()
+    except OSError:
+        return ""
+
+
+def _same_bytes(path: Path, digest: str) -> bool:
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest() == digest
+    except OSError:
+        return False
+
+
+def _die_with_parent() -> None:
+    """In the run's process, before exec: SIGTERM when the Ray worker that started it dies, so a killed node
+    leaves no fleet behind."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+
+
+def pack(folder: Path) -> bytes:
+    """A run folder as a gzipped tar (its entries relative to the folder)."""
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w:gz") as tar:
+        tar.add(folder, arcname=".")
+    return buf.getvalue()
+
+
+def unpack(archive: bytes, folder: Path) -> None:
+    """pack()'s archive into `folder`, refusing members that would land outside it (links, absolute paths)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with tarfile.open(fileobj=io.BytesIO(archive), mode="r:gz") as tar:
+        tar.extractall(folder, filter="data")
+
+
+# --- rollout workers as actors ------------------------------------------------------------------------------
+
+
+class RolloutWorker:
+    """A Ray actor: one rollout worker's Collector (its share of the fleets, its own stream), playing the
+    weights the learner sends before each rollout."""
+
+    def __init__(self, cfg, policy, critic, rng_state: dict):
+        import numpy as np
+        import torch
+
+        from zenfleet.training.rollout import Collector, worker_config
+
+        torch.set_num_threads(cfg.train.threads)
+        self.policy, self.critic = policy, critic
+        self.rng = np.random.default_rng()
+        self.rng.bit_generator.state = rng_state
+        self.collector = Collector(worker_config(cfg), policy, critic, self.rng)
+
+    def collect(self, steps: int, weights: dict) -> tuple:
+        self.policy.load_state_dict(weights["policy"])
+        self.critic.load_state_dict(weights["critic"])
+        self.policy.eval()
+        batch, info = self.collector.collect(steps)
+        return batch, info, self.collector.episodes
+
+    def rng_state(self) -> dict:
+        return self.rng.bit_generator.state
+
+
+class RayCollectors:
+    """training.rollout.Collectors with each Collector in a Ray actor (asking for train.threads CPUs): the
+    workers collect in parallel and the learner, in this process, sends its weights before every rollout.
+    Their samples merge in worker order, so the result is the one Collectors computes in one process."""
+
+    def __init__(self, cfg, policy, critic, rngs: list):
+        import ray
+
+        from zenfleet.training.rollout import merge
+
+        self._ray, self._merge = ray, merge
+        self.policy, self.critic = policy, critic
+        actor = ray.remote(num_cpus=cfg.train.threads)(RolloutWorker)
+        self.workers = [actor.remote(cfg, policy, critic, rng.bit_generator.state)
+                        for rng in rngs]
+        self.episodes: list[dict] = []
+
+    def collect(self, steps: int) -> tuple:
+        weights = self._ray.put({"policy": self.policy.state_dict(), "critic": self.critic.state_dict()})
+        try:
+            results = self._ray.get([w.collect.remote(steps, weights) for w in self.workers])
+        except self._ray.exceptions.RayError as exc:
+            raise ClusterError(f"a rollout worker was lost: {type(exc).__name__}: {exc}") from None
+        self.episodes = [e for _, _, episodes in results for e in episodes]
+        return self._merge([(batch, info) for batch, info, _ in results])
+
+    def rng_states(self) -> list[dict]:
+        return self._ray.get([w.rng_state.remote() for w in self.workers])
