@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -41,18 +42,19 @@ def quiet_world_cfg():
     ).world
 
 
+# Read once, at Ray's import, whichever test imports it first (so set for the session): without cluster support
+# every node takes 127.0.0.1, not the host's address (the drivers the tests start inherit it); no usage reports.
+RAY_TEST_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"}
+os.environ.update(RAY_TEST_ENV)
+
+
 class RayTestCluster:
     """A real Ray cluster on loopback, for tests: a head that only schedules (no CPUs) and worker nodes, each
     node its own processes (GCS, raylet, workers), started and stopped by the test that made it."""
 
     def __init__(self, worker_cpus: tuple[float, ...], private_fs: tuple[bool, ...] = ()):
-        import os
         import tempfile
 
-        # Read once, at Ray's import: without cluster support every node takes 127.0.0.1, not the host's address
-        # (the drivers the tests start get the same, through `env`).
-        os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
-        os.environ["RAY_USAGE_STATS_ENABLED"] = "0"
         from ray.cluster_utils import Cluster
 
         self.temp_dir = tempfile.mkdtemp(prefix="zf-ray-")  # short: Ray's socket paths live under it
@@ -69,15 +71,13 @@ class RayTestCluster:
             finally:
                 os.environ.pop("ZENFLEET_NODE_PRIVATE_FS", None)
         self.address = self.cluster.address
-        self.env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"}
+        self.env = {**os.environ, **RAY_TEST_ENV}
 
     def node_pids(self, node) -> set[int]:
         return {p.process.pid for procs in node.all_processes.values() for p in procs}
 
     def processes(self) -> list[int]:
         """Processes still running whose command line names this cluster's temporary folder."""
-        import os
-
         found = []
         for entry in os.listdir("/proc"):
             if entry.isdigit():
@@ -94,6 +94,7 @@ class RayTestCluster:
 
         self.cluster.shutdown()
         shutil.rmtree(self.temp_dir, ignore_errors=True)
+
 
 
 @pytest.fixture

@@ -19,14 +19,15 @@ from contextlib import contextmanager, redirect_stdout
 from dataclasses import dataclass
 from pathlib import Path
 
-from zenfleet.proc import PR_SET_PDEATHSIG, stop_groups
+from zenfleet.experiments.grid_run import STOP_GRACE_S, RunOutcome, start_run, write_grid_run
+from zenfleet.proc import stop_groups, tie_to_parent
 
 ADDRESS_HELP = "auto, local, ray://HOST:PORT (Ray Client) or HOST:PORT (the head's GCS)"
 _HOST_PORT = re.compile(r"(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]{1,253}):(?P<port>[0-9]{1,5})")
 TOKEN = ".cluster-token"  # in the grid folder: a node that reads the same token shares the driver's filesystem
 PRIVATE_FS_ENV = "ZENFLEET_NODE_PRIVATE_FS"  # "1" on a node: treat it as sharing no files with the driver (copy)
 RUN_RETRIES = 2  # a run whose node or worker died is started again elsewhere this many times
-STOP_GRACE_S = 20.0  # a stopped run gets SIGTERM, then SIGKILL after this
+WORKER_START_S = 300.0  # rollout workers that have not all started by then cannot be placed
 
 
 class ClusterError(RuntimeError):
@@ -91,7 +92,10 @@ def connect(address: str) -> Iterator[ClusterInfo]:
         else:
             ray.init(address=address, **{k: v for k, v in kwargs.items() if k != "include_dashboard"})
     except (ConnectionError, RuntimeError, ValueError) as exc:
-        raise ClusterError(f"could not join the Ray cluster at {address}: {exc}") from None
+        hint = "" if address in ("local", "auto") or address.startswith("ray://") else (
+            "; a HOST:PORT address needs this machine to be a node of the cluster (`ray start --address "
+            f"{address}` here first): from elsewhere use ray://HOST:10001 (Ray Client)")
+        raise ClusterError(f"could not join the Ray cluster at {address}: {exc}{hint}") from None
     try:
         # Ray prints what it hears of the cluster (a node that died, ...) on stdout: stderr keeps stdout the
         # command's own (--json).
@@ -102,16 +106,6 @@ def connect(address: str) -> Iterator[ClusterInfo]:
 
 
 # --- grid runs as tasks -------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class RunOutcome:
-    """What became of one run on the cluster."""
-
-    returncode: int | None  # None: it never finished (its node died past the retries, or it was cancelled)
-    stderr: str
-    node: str  # the node's address ("" if unknown)
-    copied: bool  # the run folder came back through Ray (the node does not share the driver's filesystem)
 
 
 class RayRuns:
@@ -131,23 +125,28 @@ class RayRuns:
         self._task = ray.remote(execute_run)
         self._files: dict[str, tuple[str, object]] = {}  # path -> (sha256, object ref of its bytes)
         self._refs: set = set()
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # _stopping and _refs change together: no run is submitted after stop_all
+        self._files_lock = threading.Lock()
         self._stopping = False
 
     def run(self, name: str, argv: list[str], cpus: float) -> RunOutcome:
         """Run `zenfleet ARGV` (its --out is grid_dir/runs/NAME) on the cluster; blocks until it is done."""
         ray = self._ray
-        if self._stopping:
-            return RunOutcome(None, "interrupted before it started", "", False)
         files = {arg: self._shipped(arg) for flag, arg in zip(argv, argv[1:], strict=False)
                  if flag in ("--policy", "--config") and Path(arg).is_file()}
-        ref = self._task.options(num_cpus=cpus, max_retries=RUN_RETRIES, retry_exceptions=False,
-                                 name=f"zenfleet-run-{name}").remote(argv, name, str(self.grid_dir), self.token, files)
         with self._lock:
+            if self._stopping:
+                return RunOutcome(None, "interrupted before it started", "", False)
+            try:
+                ref = self._task.options(num_cpus=cpus, max_retries=RUN_RETRIES, retry_exceptions=False,
+                                         name=f"zenfleet-run-{name}").remote(argv, name, str(self.grid_dir),
+                                                                             self.token, files)
+            except (ray.exceptions.RayError, ValueError) as exc:  # the cluster refused the task
+                return RunOutcome(None, f"the cluster refused the run: {exc}", "", False)
             self._refs.add(ref)
         try:
             result = ray.get(ref)
-        except ray.exceptions.TaskCancelledError:
+        except ray.exceptions.TaskCancelledError:  # cancelled before it started
             return RunOutcome(None, "interrupted: the grid was stopped", "", False)
         except ray.exceptions.RayError as exc:  # the node or worker died more often than the retries
             return RunOutcome(None, f"the run was lost on the cluster: {type(exc).__name__}: {exc}", "", False)
@@ -155,59 +154,94 @@ class RayRuns:
             with self._lock:
                 self._refs.discard(ref)
         if result["archive"] is not None:
-            folder = self.grid_dir / "runs" / name
-            shutil.rmtree(folder, ignore_errors=True)
-            unpack(result["archive"], folder)
+            _replace_folder(self.grid_dir / "runs" / name, lambda folder: unpack(result["archive"], folder))
         return RunOutcome(result["returncode"], result["stderr"], result["node"], result["archive"] is not None)
 
     def _shipped(self, path: str) -> tuple[str, object]:
-        with self._lock:
+        with self._files_lock:
             if path not in self._files:
                 data = Path(path).read_bytes()
                 self._files[path] = (hashlib.sha256(data).hexdigest(), self._ray.put(data))
             return self._files[path]
 
     def stop_all(self) -> None:
-        """Cancel every run: a running one gets KeyboardInterrupt in its task, which stops its process group."""
-        self._stopping = True
+        """Cancel every run: a running one's task stops its process group and returns what the run wrote."""
         with self._lock:
+            self._stopping = True
             refs = list(self._refs)
         for ref in refs:
             self._ray.cancel(ref)
 
 
 def execute_run(argv: list[str], name: str, grid_dir: str, token: str, files: dict) -> dict:
-    """A Ray task: `python -m zenfleet ARGV` on this node, its process group stopped if the task is cancelled
-    and killed by the kernel if this worker dies. Returns the exit status, stderr, this node's address and
-    (where this node does not share the grid folder) the run folder as an archive."""
+    """A Ray task: `python -m zenfleet ARGV` on this node, in an attempt folder of its own (a lost attempt's run
+    may still be writing), its process group stopped if the task is cancelled (Ray's cancel is a SIGINT in
+    this, the worker's main thread) and killed by the kernel if this worker dies. Returns the exit status,
+    stderr, this node's address and, where this node does not share the grid folder, the run folder as an
+    archive; the folder (shared, or the archive's) holds grid_run.json, written before it is final."""
     import ray
 
     private = os.environ.get(PRIVATE_FS_ENV) == "1"
     shared = not private and _reads(Path(grid_dir) / TOKEN) == token
+    node = ray.util.get_node_ip_address()
     scratch = Path(tempfile.mkdtemp(prefix="zenfleet-run-"))
+    # named as the run (its folder's name is its run id); shared: under runs/.attempts/, beside the grid's runs
+    attempt = (Path(grid_dir) / "runs" / ".attempts" / os.urandom(8).hex() if shared else scratch) / name
     try:
-        out = Path(grid_dir) / "runs" / name if shared else scratch / name
-        shutil.rmtree(out, ignore_errors=True)  # a retried run starts afresh
-        argv = _replace(argv, "--out", str(out))
+        ran = _replace(argv, "--out", str(attempt))
         for path, (digest, ref) in files.items():
             if private or not _same_bytes(Path(path), digest):
                 local = scratch / "inputs" / digest / Path(path).name
                 local.parent.mkdir(parents=True, exist_ok=True)
                 local.write_bytes(ray.get(ref))
-                argv = [str(local) if a == path else a for a in argv]
-        proc = subprocess.Popen([sys.executable, "-m", "zenfleet", *argv], stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, start_new_session=True, preexec_fn=_die_with_parent,
-                                env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
-        try:
-            _, stderr = proc.communicate()
-        except BaseException:  # cancelled (KeyboardInterrupt) or the worker is going down
-            stop_groups([proc], STOP_GRACE_S)
-            raise
-        archive = None if shared or not out.exists() else pack(out)
-        return {"returncode": proc.returncode, "stderr": stderr or "", "node": ray.util.get_node_ip_address(),
-                "archive": archive}
+                ran = [str(local) if a == path else a for a in ran]
+        returncode, stderr = _run_until_cancelled(ran, scratch)
+        write_grid_run(attempt, argv, node, copied=not shared)
+        if shared:
+            _replace_folder(Path(grid_dir) / "runs" / name, lambda folder: attempt.rename(folder))
+        return {"returncode": returncode, "stderr": stderr, "node": node,
+                "archive": None if shared else pack(attempt)}
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
+        if shared:  # renamed into place already, unless something failed
+            shutil.rmtree(attempt.parent, ignore_errors=True)
+
+
+def _run_until_cancelled(argv: list[str], scratch: Path) -> tuple[int | None, str]:
+    """The run's exit status and stderr; a SIGINT meanwhile (Ray's cancel) stops its group (status None)."""
+    stop = threading.Event()
+    try:
+        previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    except ValueError:  # not the main thread: a cancel then arrives as KeyboardInterrupt
+        previous = None
+    try:
+        parent = os.getpid()
+        with open(scratch / "stdout.txt", "w") as out, open(scratch / "stderr.txt", "w") as err:
+            proc = start_run(argv, out, err, preexec_fn=lambda: tie_to_parent(parent, signal.SIGTERM))
+            try:
+                while not stop.is_set():
+                    try:
+                        proc.wait(timeout=0.2)
+                        break
+                    except subprocess.TimeoutExpired:
+                        continue
+            finally:
+                if proc.poll() is None:  # cancelled: stopped as a Ctrl-C stops a local run
+                    stop_groups([proc], STOP_GRACE_S)
+        returncode = None if stop.is_set() else proc.returncode
+        return returncode, (scratch / "stderr.txt").read_text(errors="replace")
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _replace_folder(folder: Path, fill) -> None:
+    """Put a run folder in place whole: `fill` writes a sibling, which then takes the folder's place."""
+    incoming = folder.with_name(f".{folder.name}.incoming")
+    shutil.rmtree(incoming, ignore_errors=True)
+    fill(incoming)
+    shutil.rmtree(folder, ignore_errors=True)
+    incoming.rename(folder)
 
 
 def _replace(argv: list[str], flag: str, value: str) -> list[str]:
@@ -230,15 +264,6 @@ def _same_bytes(path: Path, digest: str) -> bool:
         return False
 
 
-def _die_with_parent() -> None:
-    """In the run's process, before exec: SIGTERM when the Ray worker that started it dies, so a killed node
-    leaves no fleet behind."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
-
-
 def pack(folder: Path) -> bytes:
     """A run folder as a gzipped tar (its entries relative to the folder)."""
     buf = io.BytesIO()
@@ -248,7 +273,8 @@ def pack(folder: Path) -> bytes:
 
 
 def unpack(archive: bytes, folder: Path) -> None:
-    """pack()'s archive into `folder`, refusing members that would land outside it (links, absolute paths)."""
+    """pack()'s archive into `folder`, with tarfile's "data" filter: nothing may land outside it (absolute
+    paths, "..", links pointing out), and no device files."""
     folder.mkdir(parents=True, exist_ok=True)
     with tarfile.open(fileobj=io.BytesIO(archive), mode="r:gz") as tar:
         tar.extractall(folder, filter="data")
@@ -297,9 +323,16 @@ class RayCollectors:
         self._ray, self._merge = ray, merge
         self.policy, self.critic = policy, critic
         actor = ray.remote(num_cpus=cfg.train.threads)(RolloutWorker)
-        self.workers = [actor.remote(cfg, policy, critic, rng.bit_generator.state)
-                        for rng in rngs]
+        self.workers = [actor.remote(cfg, policy, critic, rng.bit_generator.state) for rng in rngs]
         self.episodes: list[dict] = []
+        try:  # each builds its fleets (seconds); one that cannot be placed would leave the first rollout waiting
+            ray.get([w.rng_state.remote() for w in self.workers], timeout=WORKER_START_S)
+        except ray.exceptions.GetTimeoutError:
+            raise ClusterError(f"the {len(rngs)} rollout workers (train.threads = {cfg.train.threads} CPUs each) did "
+                               f"not all start within {WORKER_START_S:g} s: the cluster lacks free CPUs for them "
+                               "(`ray status` shows what it has)") from None
+        except ray.exceptions.RayError as exc:
+            raise ClusterError(f"a rollout worker failed to start: {type(exc).__name__}: {exc}") from None
 
     def collect(self, steps: int) -> tuple:
         weights = self._ray.put({"policy": self.policy.state_dict(), "critic": self.critic.state_dict()})
@@ -311,4 +344,7 @@ class RayCollectors:
         return self._merge([(batch, info) for batch, info, _ in results])
 
     def rng_states(self) -> list[dict]:
-        return self._ray.get([w.rng_state.remote() for w in self.workers])
+        try:
+            return self._ray.get([w.rng_state.remote() for w in self.workers])
+        except self._ray.exceptions.RayError as exc:
+            raise ClusterError(f"a rollout worker was lost: {type(exc).__name__}: {exc}") from None

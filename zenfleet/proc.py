@@ -76,21 +76,36 @@ PR_SET_PDEATHSIG = 1
 SUPERVISOR_ENV = "ZENFLEET_SUPERVISOR_PID"  # set by the launcher for its children (zenfleet.fleet.children)
 
 
-def die_with_supervisor(sig: int) -> int | None:
-    """A fleet child's tie to its launcher: the kernel sends `sig` to this process when the launcher dies, by
-    any signal, SIGKILL included (PR_SET_PDEATHSIG; Linux only). Returns the launcher's pid, or None when this
-    process was not started by a launcher. A launcher already gone by the time this runs (the race
+def _load_prctl():
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+# Resolved at import: tie_to_parent also runs between fork and exec (preexec_fn), where loading a library is unsafe.
+_PRCTL = _load_prctl()
+
+
+def tie_to_parent(parent_pid: int, sig: int) -> None:
+    """The kernel sends `sig` to this process when `parent_pid`, its parent, dies, by any signal, SIGKILL
+    included (PR_SET_PDEATHSIG; Linux only). A parent already gone by the time this runs (the race
     PR_SET_PDEATHSIG leaves open) is the same as one dying now."""
+    if _PRCTL is not None:
+        _PRCTL(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+    if os.getppid() != parent_pid:
+        os.kill(os.getpid(), sig)
+
+
+def die_with_supervisor(sig: int) -> int | None:
+    """A fleet child's tie to its launcher (tie_to_parent). Returns the launcher's pid, or None when this
+    process was not started by a launcher."""
     supervisor = os.environ.get(SUPERVISOR_ENV, "")
     if not supervisor.isdigit():
         return None
-    if sys.platform.startswith("linux"):
-        try:
-            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
-        except (OSError, AttributeError):
-            pass
-    if os.getppid() != int(supervisor):
-        os.kill(os.getpid(), sig)
+    tie_to_parent(int(supervisor), sig)
     return int(supervisor)
 
 

@@ -53,8 +53,11 @@ def table(folder: Path) -> dict[str, dict]:
 
 
 def grid_processes(out: Path) -> list[int]:
-    """zenfleet processes still running for runs of the grid folder `out` (not the driver: its --out is `out`)."""
-    return [pid for pid, cmdline in _cmdlines() if b"zenfleet" in cmdline and str(out / "runs").encode() in cmdline]
+    """zenfleet run processes of the grid folder `out` (not the driver: its --out is `out`), or of a node's
+    scratch folders (a node without the driver's disk)."""
+    marks = (str(out / "runs").encode(), b"/zenfleet-run-")
+    return [pid for pid, cmdline in _cmdlines()
+            if b"-m\x00zenfleet\x00" in cmdline and b"\x00grid\x00" not in cmdline and any(m in cmdline for m in marks)]
 
 
 def test_a_twin_grid_on_two_nodes_gives_the_local_table(tmp_path, ray_cluster_factory):
@@ -130,15 +133,19 @@ def test_a_node_killed_mid_grid_has_its_run_retried_and_leaves_no_process(tmp_pa
 @pytest.mark.slow
 def test_a_run_that_fails_on_a_node_is_recorded_with_its_log_and_ctrl_c_stops_the_rest(tmp_path,
                                                                                         ray_cluster_factory):
-    cluster = ray_cluster_factory((1,))
+    """Runs of 3000 s episodes (a minute each here): Ctrl-C must stop the running one, not wait for it."""
+    cluster = ray_cluster_factory((1,), private_fs=(True,))  # stopped runs come back even from a private disk
     out = tmp_path / "ray"
-    args = ("--mode", "twin", "--set", "seconds=300.0", "--out", str(out), "--cluster", cluster.address)
+    args = ("--mode", "twin", "--set", "seconds=3000.0", "--out", str(out), "--cluster", cluster.address)
     with driver(*args, env=cluster.env) as proc:
         wait_until(lambda: grid_processes(out), proc)
         os.kill(grid_processes(out)[0], signal.SIGKILL)  # the run itself dies: a failed run, not a lost node
         wait_until(lambda: list((out / "runs").glob("*/grid_stderr.txt")) and grid_processes(out), proc)
+        time.sleep(2)  # the next run under way (its episode started)
         os.killpg(proc.pid, signal.SIGINT)
+        stopped = time.monotonic()
         _, stderr = proc.communicate(timeout=120)
+    assert time.monotonic() - stopped < 25, "the running run was waited for, not stopped"
     assert proc.returncode == 130, stderr
     assert "rerun the same command to resume" in stderr and "Traceback" not in stderr
     status = json.loads((out / "grid.json").read_text())
@@ -147,10 +154,11 @@ def test_a_run_that_fails_on_a_node_is_recorded_with_its_log_and_ctrl_c_stops_th
     assert json.loads((failed / "grid_run.json").read_text())["node"] == "127.0.0.1"
     assert (failed / "grid_stderr.txt").is_file()
     with open(out / "results.csv", newline="") as f:
-        assert {r["run"]: r["status"] for r in csv.DictReader(f)}[status["failed"][0]] == "failed"
-    deadline = time.monotonic() + 30
-    while grid_processes(out) and time.monotonic() < deadline:
-        time.sleep(0.2)
+        statuses = {r["run"]: r["status"] for r in csv.DictReader(f)}
+    assert statuses == {status["failed"][0]: "failed"}  # the table holds what finished, as with the local runner
+    manifests = [json.loads(m.read_text()) for m in (out / "runs").glob("*/manifest.json")]
+    # the stopped run's folder came back (from a node without the driver's disk), saying what happened
+    assert [m["status"] for m in manifests].count("interrupted") == 1, manifests
     assert not grid_processes(out)
 
 

@@ -70,6 +70,9 @@ def write(tmp_path, text: str) -> Path:
     ('[grid]\nname = "../up"\n', "grid.name"),
     ('[grid]\npolicy = "policies/{0}.npz"\n', "grid.policy"),
     ('[[grid.sweeps]]\nkey = "faults.packet_loss"\nvalues = [0.1]\nname = "p/l"\n', "grid.sweeps.0.name"),
+    ('[grid]\ncpus_per_run = 1.5\n', "grid.cpus_per_run"),  # Ray takes whole CPUs, or fractions of one
+    ('[grid]\ncpus_per_run = 0.00001\n', "grid.cpus_per_run"),
+    ('[grid]\ncpus_per_run = -2\n', "grid.cpus_per_run"),
 ])
 def test_bad_grid_files_name_the_key(tmp_path, text, key):
     with pytest.raises(ConfigError) as err:

@@ -16,16 +16,14 @@ from pathlib import Path
 import pandas as pd
 
 from zenfleet.analysis.robustness import normalise
-from zenfleet.cluster import RunOutcome
 from zenfleet.config import config_to_dict, dumps_toml
+from zenfleet.experiments.grid_run import GRID_RUN, STOP_GRACE_S, RunOutcome, start_run, write_grid_run
 from zenfleet.experiments.spec import MAX_JOBS, GridConfig, RunPlan
 from zenfleet.experiments.table import read_run, results_row, write_table
 from zenfleet.proc import stop_groups
 from zenfleet.run_record import write_json_atomic
 
 RESULTS = "results.csv"
-GRID_RUN = "grid_run.json"  # in each run folder: the arguments the grid gave it, and where it ran
-STOP_GRACE_S = 20.0  # a stopped run's process group gets SIGKILL after this
 
 
 class LocalRuns:
@@ -36,9 +34,7 @@ class LocalRuns:
         self._lock = threading.Lock()
 
     def run(self, name: str, argv: list[str], cpus: float) -> RunOutcome:
-        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
-        proc = subprocess.Popen([sys.executable, "-m", "zenfleet", *argv], stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+        proc = start_run(argv, subprocess.PIPE, subprocess.PIPE)
         with self._lock:
             self._procs.add(proc)
         try:
@@ -156,8 +152,8 @@ class GridRunner:
             return False, {"status": "interrupted"}, ""
         argv = self.argv(plan)
         outcome = self.runs.run(plan.name, argv, self.cpus.get(plan.name, 1.0))
-        folder.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(folder / GRID_RUN, {"argv": argv, "node": outcome.node, "copied": outcome.copied})
+        if not (folder / GRID_RUN).is_file():  # a cluster node writes it before the folder is final
+            write_grid_run(folder, argv, outcome.node, outcome.copied)
         figures = read_run(folder)
         if outcome.returncode == 0 and figures is not None:
             return True, figures, outcome.node

@@ -94,6 +94,11 @@ class GridConfig:
         POSITIVE.check(self.seconds, "seconds")  # as control steps: check_plans, with each run's ctrl_dt_s
         require_int(self.jobs, "jobs", 0, MAX_JOBS)
         Range(0.0, 1024.0).check(self.cpus_per_run, "cpus_per_run")
+        # Ray's rule for a task's CPUs: a whole number, or a fraction of one in steps of 0.0001
+        c = self.cpus_per_run
+        require(c == 0 or float(c).is_integer() or (c < 1 and abs(c * 10_000 - round(c * 10_000)) < 1e-6),
+                "cpus_per_run", f"must be 0 (automatic), a whole number, or a fraction below 1 in steps of 0.0001 "
+                f"(got {c!r})")
         columns = [s.column for s in self.sweeps]
         require(len(set(columns)) == len(columns), "sweeps", f"two sweeps share a column name: {columns}")
         runs = math.prod([len(self.topologies), len(self.hidden), self.replicates,

@@ -93,13 +93,17 @@ def main(argv: list[str] | None = None) -> int:
         return report_config_error(parser.prog, exc)
     try:
         with _cluster(args.cluster, cfg) as on_cluster:  # a cluster that cannot take it fails before the folder
-            result = _train(args, argv, cfg, run_id, run_dir, on_cluster)
-    except (ClusterError, ConfigError) as exc:
-        print(f"{parser.prog}: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:  # the run folder: not empty, or not writable
-        print(f"{parser.prog}: {exc}", file=sys.stderr)
-        return 2
+            record = _open_record(args, argv, cfg, run_id, run_dir)
+            result = _train(args, cfg, record, on_cluster)
+    except (ClusterError, ConfigError, _FolderError) as exc:
+        started = "record" in locals()
+        print(f"{parser.prog}: {exc}" + (f"; the run continues from its last checkpoint with `zenfleet train "
+                                         f"--resume {record.path}`" if started else ""), file=sys.stderr)
+        return 1 if started else 2
+    except KeyboardInterrupt:
+        where = f": `zenfleet train --resume {record.path}` continues it" if "record" in locals() else ""
+        print(f"{parser.prog}: interrupted{where}", file=sys.stderr)
+        return 130
     if args.json:
         print(json.dumps(result, indent=2))
     else:
@@ -111,19 +115,30 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _train(args: argparse.Namespace, argv: list[str], cfg: Config, run_id: str | None, run_dir: Path | None,
-           on_cluster: bool) -> dict:
-    """The training run: its folder (new, or reopened with --resume), the trainer, the summary."""
+class _FolderError(Exception):
+    """The run folder cannot be made or reopened (not empty, not writable)."""
+
+
+def _open_record(args: argparse.Namespace, argv: list[str], cfg: Config, run_id: str | None,
+                 run_dir: Path | None) -> RunRecord:
+    """The training run's folder: new, or reopened with --resume (keeping a changed --steps or --viz)."""
+    try:
+        if args.resume:
+            record = RunRecord.reopen(args.resume, ["train", *argv])
+            if cfg != load_config(Path(args.resume) / CONFIG):
+                (record.path / CONFIG).write_text(dumps_toml(config_to_dict(cfg)))
+                record.update_manifest(config=config_to_dict(cfg))
+            return record
+        return RunRecord("train", cfg, ["train", *argv], run_id=run_id, path=run_dir, extra={"kind": "training"})
+    except OSError as exc:
+        raise _FolderError(str(exc)) from None
+
+
+def _train(args: argparse.Namespace, cfg: Config, record: RunRecord, on_cluster: bool) -> dict:
+    """The trainer in the run folder; the folder's status says how it ended."""
     from zenfleet.training.trainer import Trainer
 
     interrupt_on_sigterm()
-    if args.resume:
-        record = RunRecord.reopen(args.resume, ["train", *argv])
-        if cfg != load_config(Path(args.resume) / CONFIG):  # --steps or --viz changed: keep the new config
-            (record.path / CONFIG).write_text(dumps_toml(config_to_dict(cfg)))
-            record.update_manifest(config=config_to_dict(cfg))
-    else:
-        record = RunRecord("train", cfg, ["train", *argv], run_id=run_id, path=run_dir, extra={"kind": "training"})
     recorder = _recorder(cfg, record)
     with record:
         try:
