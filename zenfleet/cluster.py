@@ -86,15 +86,19 @@ def connect(address: str) -> Iterator[ClusterInfo]:
     import ray
 
     kwargs = {"include_dashboard": False, "log_to_driver": False, "configure_logging": False}
+    # local: a folder of its own (short: Ray's sockets live there), not /tmp/ray, which another user may own
+    temp_dir = tempfile.mkdtemp(prefix="zf-ray-") if address == "local" else None
     try:
         if address == "local":
-            ray.init(num_cpus=os.cpu_count() or 1, **kwargs)
+            ray.init(num_cpus=os.cpu_count() or 1, _temp_dir=temp_dir, **kwargs)
         else:
             ray.init(address=address, **{k: v for k, v in kwargs.items() if k != "include_dashboard"})
     except (ConnectionError, RuntimeError, ValueError) as exc:
         hint = "" if address in ("local", "auto") or address.startswith("ray://") else (
             "; a HOST:PORT address needs this machine to be a node of the cluster (`ray start --address "
             f"{address}` here first): from elsewhere use ray://HOST:10001 (Ray Client)")
+        if temp_dir is not None:
+            shutil.rmtree(temp_dir, ignore_errors=True)
         raise ClusterError(f"could not join the Ray cluster at {address}: {exc}{hint}") from None
     try:
         # Ray prints what it hears of the cluster (a node that died, ...) on stdout: stderr keeps stdout the
@@ -103,6 +107,8 @@ def connect(address: str) -> Iterator[ClusterInfo]:
             yield _info(address)
     finally:
         ray.shutdown()
+        if temp_dir is not None:
+            shutil.rmtree(temp_dir, ignore_errors=True)
 
 
 # --- grid runs as tasks -------------------------------------------------------------------------------------
