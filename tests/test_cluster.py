@@ -48,3 +48,18 @@ def test_a_run_folder_survives_the_archive_and_nothing_escapes_it(tmp_path):
     with pytest.raises(tarfile.TarError):
         unpack(evil.getvalue(), tmp_path / "evil")
     assert not (tmp_path / "outside.txt").exists()
+
+
+@pytest.mark.parametrize("make", ["absolute", "link", "device"])
+def test_archives_with_links_devices_or_absolute_paths_are_refused(tmp_path, make):
+    evil = io.BytesIO()
+    with tarfile.open(fileobj=evil, mode="w:gz") as tar:
+        info = tarfile.TarInfo({"absolute": "/tmp/zf-outside.txt", "link": "link", "device": "dev"}[make])
+        if make == "link":
+            info.type, info.linkname = tarfile.SYMTYPE, "/etc/passwd"
+        elif make == "device":
+            info.type = tarfile.CHRTYPE
+        tar.addfile(info, io.BytesIO(b"") if make == "absolute" else None)
+    with pytest.raises(tarfile.TarError, match="refused archive member"):
+        unpack(evil.getvalue(), tmp_path / "evil")
+    assert not (tmp_path / "evil" / "link").exists() and not os.path.exists("/tmp/zf-outside.txt")

@@ -279,11 +279,18 @@ def pack(folder: Path) -> bytes:
 
 
 def unpack(archive: bytes, folder: Path) -> None:
-    """pack()'s archive into `folder`, with tarfile's "data" filter: nothing may land outside it (absolute
-    paths, "..", links pointing out), and no device files."""
+    """pack()'s archive into `folder`: regular files and folders only, each inside it (no absolute paths, no
+    "..", no links or devices: a run folder has none), else tarfile.TarError and nothing written."""
     folder.mkdir(parents=True, exist_ok=True)
+    root = folder.resolve()
     with tarfile.open(fileobj=io.BytesIO(archive), mode="r:gz") as tar:
-        tar.extractall(folder, filter="data")
+        members = tar.getmembers()
+        for m in members:
+            inside = (root / m.name).resolve()
+            if not (m.isfile() or m.isdir()) or (inside != root and root not in inside.parents):
+                raise tarfile.TarError(f"refused archive member {m.name!r} (not a file or folder inside the run)")
+        # The members are checked above (Python 3.11.0-3.11.3 have no extraction filters to do it).
+        tar.extractall(folder, members=members, **({"filter": "data"} if hasattr(tarfile, "data_filter") else {}))
 
 
 # --- rollout workers as actors ------------------------------------------------------------------------------
