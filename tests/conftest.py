@@ -8,9 +8,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from zenfleet.config import load_config
+from zenfleet.robot_io.actions import Action
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -25,6 +27,40 @@ def run_zenfleet(*args: str, env: dict | None = None, timeout: float = 300) -> s
 def zenfleet_cli():
     """run_zenfleet, for tests outside the packages whose helpers import it."""
     return run_zenfleet
+
+
+class Arena:
+    """Placing robots and boxes where a world test needs them, and driving them (the `arena` fixture)."""
+
+    @staticmethod
+    def parked(n: int, start: int = 0) -> np.ndarray:
+        """n robots' poses along the south wall, far from everything a test looks at."""
+        return np.array([[-4.5 + 0.3 * (start + i), -4.7, np.pi / 2] for i in range(n)])
+
+    @staticmethod
+    def boxes_far(n_boxes: int = 4) -> np.ndarray:
+        """Boxes out of the way along the north wall."""
+        return np.array([[-1.5 + 0.8 * k, 4.5, 0.0] for k in range(n_boxes)])
+
+    @staticmethod
+    def run(world, actions, steps: int):
+        """`steps` world steps with the same actions; the last step's result."""
+        result = None
+        for _ in range(steps):
+            result = world.step(actions)
+        return result
+
+    @staticmethod
+    def only(world, i: int, action) -> np.ndarray:
+        """Robot i does `action`, everyone else stops."""
+        acts = np.full(world.n_robots, int(Action.STOP))
+        acts[i] = int(action)
+        return acts
+
+
+@pytest.fixture
+def arena() -> type[Arena]:
+    return Arena
 
 
 def make_config(*overrides: str):

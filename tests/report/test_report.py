@@ -10,15 +10,14 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from tests.report.fixtures import results_table
 from zenfleet.report.cli import build
 from zenfleet.report.html import to_html
 
 REPO = Path(__file__).resolve().parents[2]
 
 
-def test_the_report_has_the_papers_figures_and_numbers(tmp_path):
-    summary = build(results_table(), tmp_path / "r", n_boot=20)
+def test_the_report_has_the_papers_figures_and_numbers(tmp_path, results_table):
+    summary = build(results_table, tmp_path / "r", n_boot=20)
     assert summary["experiments"] == {"paper": "main", "loss": "loss", "scale": "scale"}
     assert set(summary["figures"]) == {"paper_fig2b.png", "paper_fig2c.png", "paper_fig3b.png", "paper_fig3c.png",
                                        "scale_fig2d.png", "loss_fig4a.png", "fig4c.png"}
@@ -53,9 +52,9 @@ def test_html_renders_the_markdown_subset():
     assert "<td>---</td>" not in page
 
 
-def test_the_cli_writes_the_report_and_rejects_a_foreign_table(tmp_path):
+def test_the_cli_writes_the_report_and_rejects_a_foreign_table(tmp_path, results_table):
     table = tmp_path / "results.csv"
-    results_table().query("experiment == 'paper'").to_csv(table, index=False)
+    results_table.query("experiment == 'paper'").to_csv(table, index=False)
     done = subprocess.run([sys.executable, "-m", "zenfleet", "report", str(table), "--out", str(tmp_path / "r"),
                            "--bootstrap", "10", "--json"], capture_output=True, text=True, cwd=REPO, timeout=300)
     assert done.returncode == 0, done.stderr

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tests.conftest import make_config
+from zenfleet.config import load_config
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
 from zenfleet.twin.fleet_batch import FleetBatch
 
@@ -13,7 +13,7 @@ def test_a_fleet_decides_the_same_in_a_batch_as_alone():
     """Fleet 1 of a batch of three and the same fleet on its own (one robot: one row, as in a robot process):
     the same actions, intents and stale beliefs every step (a reduction over a batch of rows, e.g. a LiDAR
     sector's mean, must not depend on its size)."""
-    cfg = make_config("policy.kind=baseline", "world.n_robots=1")  # alone: one row, as in a robot process
+    cfg = load_config(None, ["policy.kind=baseline", "world.n_robots=1"])  # alone: one row, as in a robot process
     batch, alone = FleetBatch(cfg, n_envs=3), FleetBatch(cfg, n_envs=1)
     batch.reset([7, 3, 9])
     alone.reset([3])

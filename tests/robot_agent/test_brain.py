@@ -8,9 +8,9 @@ import copy
 import numpy as np
 import pytest
 
-from tests.conftest import make_config
 from zenfleet.comm.messages import BoxSighting, RobotMessage
 from zenfleet.comm.robot_wire import encode_robot_message, max_cells_within
+from zenfleet.config import load_config
 from zenfleet.robot_agent.brain import Decision, RobotBrains
 from zenfleet.robot_io.frame import SensorFrame
 
@@ -26,7 +26,7 @@ def _frame(cfg, rng, tick: int, n: int) -> SensorFrame:
 
 @pytest.mark.parametrize("budget", [128, 300, 600, 4000])
 def test_each_rows_message_is_its_fields_encoded(budget):
-    cfg = make_config(f"comm.budget_bytes={budget}")
+    cfg = load_config(None, [f"comm.budget_bytes={budget}"])
     n = 6
     rng = np.random.default_rng(budget)
     brains = RobotBrains(cfg, np.arange(n) + 2)

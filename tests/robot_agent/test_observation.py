@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tests.conftest import make_config
+from zenfleet.config import load_config
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
 from zenfleet.robot_io import observation_spec as spec
 from zenfleet.twin.fleet_env import FleetEnv
@@ -21,7 +21,7 @@ def test_layout_is_81_contiguous_features():
 
 def test_observations_are_finite_and_within_documented_ranges():
     for kind in ("baseline", "random"):
-        cfg = make_config(f"policy.kind={kind}", "seed=4")
+        cfg = load_config(None, [f"policy.kind={kind}", "seed=4"])
         env = FleetEnv(cfg)
         env.reset(4)
         ctrl = make_controller(cfg, env.n)
@@ -41,7 +41,7 @@ def test_observations_are_finite_and_within_documented_ranges():
 def _run(far_pose, ticks: int, observer: int):
     """MH fleet, fixed actions; robot 9 alone in the NE corner at `far_pose`, the others in the SW. Returns the
     observer's observation and map at every tick."""
-    cfg = make_config("topology.name=mh")
+    cfg = load_config(None, ["topology.name=mh"])
     env = FleetEnv(cfg)
     poses = np.array([[-4.6 + 0.3 * (i % 4), -4.6 + 0.3 * (i // 4), 0.5] for i in range(10)])
     poses[9] = far_pose
@@ -70,7 +70,7 @@ def test_a_distant_non_neighbour_does_not_leak_into_the_observation():
 
 def test_a_fleet_of_one_or_two_reports_absent_neighbours():
     for n in (1, 2):
-        env = FleetEnv(make_config(f"world.n_robots={n}", 'topology.name="fc"'))
+        env = FleetEnv(load_config(None, [f"world.n_robots={n}", 'topology.name="fc"']))
         env.reset(0)
         for _ in range(3):
             env.step_arrays(np.zeros(n, dtype=np.int64))
@@ -157,7 +157,7 @@ def reference_observation(brains) -> np.ndarray:
 def test_the_observation_kernel_matches_the_numpy_reference():
     """A baseline episode's observations, every robot and tick: within a float32 step of the reference (the two
     libraries' trigonometry may differ in the last bit), with neighbours, boxes and the map all exercised."""
-    cfg = make_config("policy.kind=baseline", "seed=2")
+    cfg = load_config(None, ["policy.kind=baseline", "seed=2"])
     env = FleetEnv(cfg)
     env.reset(2)
     ctrl = make_controller(cfg, env.n)

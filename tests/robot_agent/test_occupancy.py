@@ -5,12 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.conftest import make_config
-from tests.world_server.helpers import boxes_far, parked
 from zenfleet.comm.ledger import MessageLedger
 from zenfleet.comm.local import LocalTransport
 from zenfleet.comm.messages import MessageLimits
 from zenfleet.comm.receive import ReceivePath
+from zenfleet.config import load_config
 from zenfleet.grid import arena_grid
 from zenfleet.robot_agent.brain import Decision, RobotBrains
 from zenfleet.robot_agent.occupancy import OccupancyMaps
@@ -19,12 +18,12 @@ from zenfleet.topologies import build_topology
 from zenfleet.world_server.world import World
 
 
-def test_scan_marks_free_space_and_the_return(quiet_world_cfg):
-    cfg = make_config()
+def test_scan_marks_free_space_and_the_return(quiet_world_cfg, arena):
+    cfg = load_config(None, [])
     world = World(quiet_world_cfg)
-    poses = parked(10)
+    poses = arena.parked(10)
     poses[0] = (1.0, 0.0, 0.0)  # facing the east wall, 4 m away
-    frame = world.reset(0, robot_poses=poses, box_poses=boxes_far())
+    frame = world.reset(0, robot_poses=poses, box_poses=arena.boxes_far())
     maps = OccupancyMaps(world.grid, 1, cfg.mapping)
     maps.integrate(frame.odom_pose[:1], frame.lidar_m[:1], 8.0)
     cls = maps.classes(0).reshape(world.grid.shape)
@@ -37,7 +36,7 @@ def test_scan_marks_free_space_and_the_return(quiet_world_cfg):
 
 
 def test_logodds_accumulate_and_clamp():
-    cfg = make_config()
+    cfg = load_config(None, [])
     grid = arena_grid(cfg.world)
     maps = OccupancyMaps(grid, 1, cfg.mapping)
     pose = np.array([[0.0, 0.0, 0.0]])
@@ -49,7 +48,7 @@ def test_logodds_accumulate_and_clamp():
 
 
 def test_delta_respects_the_cell_limit_largest_change_first_and_is_not_resent():
-    cfg = make_config()
+    cfg = load_config(None, [])
     maps = OccupancyMaps(arena_grid(cfg.world), 1, cfg.mapping)
     maps.logodds[0, :50] = 4.0
     maps.logodds[0, 50:100] = -1.0
@@ -64,7 +63,7 @@ def test_delta_respects_the_cell_limit_largest_change_first_and_is_not_resent():
 
 
 def test_merge_adopts_more_confident_values_only_and_echo_does_not_inflate():
-    cfg = make_config()
+    cfg = load_config(None, [])
     maps = OccupancyMaps(arena_grid(cfg.world), 2, cfg.mapping)
     maps.logodds[0, 10] = 2.0
     cells, q = maps.take_delta(0, 100)
@@ -79,7 +78,7 @@ def test_merge_adopts_more_confident_values_only_and_echo_does_not_inflate():
 def _gossip_first_tick(topology: str, observer: int, cell: int, max_ticks: int = 15) -> int:
     """Only robot 0 knows `cell`; robots gossip each tick (messages arrive the next tick). Their scans see
     nothing of the map (they stand far off it), so only messages change it."""
-    cfg = make_config(f"topology.name={topology}")
+    cfg = load_config(None, [f"topology.name={topology}"])
     topo = build_topology(cfg.topology, 10)
     brains = RobotBrains(cfg, np.arange(10))
     n_beams, n_boxes = cfg.world.lidar.n_beams, len(cfg.world.goal_zones)
@@ -114,7 +113,7 @@ def test_map_knowledge_crosses_the_ring_hop_by_hop_and_fc_at_once():
 
 
 def test_scans_inserted_by_threads_give_the_same_bits():
-    cfg = make_config()
+    cfg = load_config(None, [])
     grid = arena_grid(cfg.world)
     rng = np.random.default_rng(11)
     n = 20

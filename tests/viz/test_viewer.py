@@ -9,8 +9,8 @@ import sys
 
 import pytest
 
-from tests.conftest import make_config
 from tests.viz.conftest import NO_DISPLAY, headless_env, kill_group, tiny_recording, zenfleet
+from zenfleet.config import load_config
 from zenfleet.proc import free_port
 from zenfleet.viz import rrd
 from zenfleet.viz.session import ViewerUnavailable, VizPlan
@@ -90,7 +90,7 @@ def test_view_without_a_display_points_to_the_web_viewer(tmp_path, monkeypatch, 
 
 @LINUX
 def test_spawn_needs_a_display_and_says_so_before_starting_anything(tmp_path, monkeypatch):
-    cfg = make_config('viz.mode="spawn"')
+    cfg = load_config(None, ['viz.mode="spawn"'])
     for key in NO_DISPLAY:
         monkeypatch.delenv(key, raising=False)
     with pytest.raises(ViewerUnavailable, match=r"^--viz spawn: no display .*--viz save"):
@@ -107,17 +107,17 @@ def test_spawn_needs_a_display_and_says_so_before_starting_anything(tmp_path, mo
 def test_connect_to_an_address_where_nothing_listens_fails_naming_it():
     url = rrd.grpc_url(free_port())
     with pytest.raises(ViewerUnavailable, match=rf"^--viz connect: nothing listens at {re.escape(url)} .*--viz save"):
-        VizPlan.check(make_config('viz.mode="connect"', f'viz.url="{url}"'))
+        VizPlan.check(load_config(None, ['viz.mode="connect"', f'viz.url="{url}"']))
     for bad, why in (("http://127.0.0.1:9876/proxy", "is not a Rerun gRPC URL"),
                      ("rerun+http://127.0.0.1:9876/", "is not a Rerun gRPC URL"),
                      ("rerun+http://127.0.0.1:99999/proxy", "out of range")):
         with pytest.raises(ViewerUnavailable) as err:
-            VizPlan.check(make_config('viz.mode="connect"', f'viz.url="{bad}"'))
+            VizPlan.check(load_config(None, ['viz.mode="connect"', f'viz.url="{bad}"']))
         assert str(err.value).startswith(f"--viz connect: '{bad}'") and why in str(err.value)
 
 
 def test_connect_to_a_live_hub_passes_and_a_hub_gone_after_is_reported(rerun_hub, tmp_path, capsys):
-    plan = VizPlan(make_config('viz.mode="connect"', f'viz.url="{rerun_hub.url}"'), tmp_path)
+    plan = VizPlan(load_config(None, ['viz.mode="connect"', f'viz.url="{rerun_hub.url}"']), tmp_path)
     plan.start()
     assert plan.started and plan.cli_args("robot_00") == ["--viz-url", rerun_hub.url]
     assert plan.finish() is None and plan.lost is None
@@ -128,7 +128,7 @@ def test_connect_to_a_live_hub_passes_and_a_hub_gone_after_is_reported(rerun_hub
 
 
 def test_serve_starts_a_hub_and_waits_until_it_listens(tmp_path, capsys):
-    plan = VizPlan(make_config('viz.mode="serve"'), tmp_path)
+    plan = VizPlan(load_config(None, ['viz.mode="serve"']), tmp_path)
     plan.start()
     try:
         host, port = rrd.grpc_address(plan.url)

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from tests.conftest import make_config
+from zenfleet.config import load_config
 from zenfleet.world_server.world import World
 
 
 def _rollout(seed: int, steps: int = 300):
-    world = World(make_config().world)
+    world = World(load_config(None, []).world)
     frame = world.reset(seed)
     rng = np.random.default_rng(1234)
     lidar_sum = np.zeros_like(frame.lidar_m)
@@ -35,12 +35,12 @@ def test_another_seed_differs():
 
 
 def test_reset_reuses_a_world_without_memory_of_the_last_episode():
-    world = World(make_config().world)
+    world = World(load_config(None, []).world)
     world.reset(5)
     for _ in range(30):
         world.step(np.zeros(10, dtype=int))
     world.reset(7)
-    fresh = World(make_config().world)
+    fresh = World(load_config(None, []).world)
     fresh.reset(7)
     assert world.state_hash() == fresh.state_hash()
 
@@ -48,7 +48,7 @@ def test_reset_reuses_a_world_without_memory_of_the_last_episode():
 def test_a_world_in_a_batch_matches_the_world_alone():
     from zenfleet.world_server.world_batch import WorldBatch
 
-    cfg = make_config().world
+    cfg = load_config(None, []).world
     batch = WorldBatch(cfg, n_worlds=3, n_threads=2)
     batch.reset([11, 7, 5])
     alone = World(cfg)

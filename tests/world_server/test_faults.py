@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from tests.conftest import make_config
 from zenfleet.comm.messages import ControlMessage
+from zenfleet.config import load_config
 from zenfleet.world_server import faults as faults_module
 from zenfleet.world_server.faults import WorldFaults
 from zenfleet.world_server.presence import Presence
@@ -47,7 +47,7 @@ class Fleet:
         self.presence.started = True
         self.done = 0
         self.launcher_works = launcher_works
-        cfg = make_config(f"world.n_robots={n}", *overrides)
+        cfg = load_config(None, [f"world.n_robots={n}", *overrides])
         self.faults = WorldFaults(cfg, self.bus, RUN, self.world, self.presence, list(dropped), self.pump,
                                   lambda kind, tick, **f: self.events.append({"kind": kind, "tick": tick, **f}))
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tests.conftest import make_config
+from zenfleet.config import load_config
 from zenfleet.grid import GridSpec, arena_grid
 from zenfleet.world_server.ground_truth import Disc, OrientedBox, rasterize
 from zenfleet.world_server.world import World
@@ -27,7 +27,7 @@ def test_box_marks_cells_with_positive_overlap_only():
 
 
 def test_world_map_has_wall_border_and_cylinders():
-    cfg = make_config().world
+    cfg = load_config(None, []).world
     world = World(cfg)
     gt = world.ground_truth_map
     spec = arena_grid(cfg)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.conftest import make_config
+from zenfleet.config import load_config
 from zenfleet.world_server.layout import sample_box_poses, sample_start_poses
 
 
@@ -22,13 +22,13 @@ def _check_robots(cfg, poses):
 
 @pytest.mark.parametrize("n", [1, 10, 30, 50, 56])
 def test_start_poses_do_not_overlap(n):
-    cfg = make_config(f"world.n_robots={n}").world
+    cfg = load_config(None, [f"world.n_robots={n}"]).world
     for seed in range(5):
         _check_robots(cfg, sample_start_poses(np.random.default_rng(seed), cfg))
 
 
 def test_start_poses_depend_on_the_seed_and_cover_the_zone():
-    cfg = make_config().world
+    cfg = load_config(None, []).world
     a = sample_start_poses(np.random.default_rng(1), cfg)
     b = sample_start_poses(np.random.default_rng(1), cfg)
     c = sample_start_poses(np.random.default_rng(2), cfg)
@@ -40,7 +40,7 @@ def test_start_poses_depend_on_the_seed_and_cover_the_zone():
 
 
 def test_boxes_in_the_region_clear_of_obstacles_and_each_other():
-    cfg = make_config().world
+    cfg = load_config(None, []).world
     half_diag = cfg.box.size_m * np.sqrt(2) / 2
     x0, x1, y0, y1 = cfg.box_region.bounds
     for seed in range(50):
@@ -54,6 +54,6 @@ def test_boxes_in_the_region_clear_of_obstacles_and_each_other():
 
 
 def test_impossible_box_layout_fails_clearly():
-    cfg = make_config("world.box_region.width_m=0.8", "world.box_region.height_m=0.8").world
+    cfg = load_config(None, ["world.box_region.width_m=0.8", "world.box_region.height_m=0.8"]).world
     with pytest.raises(ValueError, match="world.box_region"):
         sample_box_poses(np.random.default_rng(0), cfg)

@@ -6,14 +6,14 @@ import mujoco
 import numpy as np
 import pytest
 
-from tests.conftest import make_config
+from zenfleet.config import load_config
 from zenfleet.world_server.mjcf import build_mjcf
 from zenfleet.world_server.world import World
 
 
 @pytest.mark.parametrize("n", [1, 10, 50])
 def test_model_compiles_for_fleet_sizes(n):
-    world = World(make_config(f"world.n_robots={n}").world)
+    world = World(load_config(None, [f"world.n_robots={n}"]).world)
     m = world.model
     assert m.nu == 3 * n  # drive, lateral grip and turn servo per robot
     assert m.nq == 3 * n + 7 * 4  # planar robots, free boxes
@@ -26,8 +26,8 @@ def test_model_compiles_for_fleet_sizes(n):
 
 
 def test_model_follows_the_config():
-    cfg = make_config("world.obstacles.0.radius_m=0.35", "world.box.mass_kg=2.5", "world.robot.mass_kg=1.2",
-                      "world.sim_dt_s=0.01").world
+    cfg = load_config(None, ["world.obstacles.0.radius_m=0.35", "world.box.mass_kg=2.5", "world.robot.mass_kg=1.2",
+                             "world.sim_dt_s=0.01"]).world
     m = mujoco.MjModel.from_xml_string(build_mjcf(cfg))
     assert m.geom("obstacle_0").size[0] == pytest.approx(0.35)
     assert m.body("box_red").mass[0] == pytest.approx(2.5)
@@ -40,7 +40,7 @@ def test_model_follows_the_config():
 
 
 def test_turtlebot_sized_robots():
-    world = World(make_config().world)
+    world = World(load_config(None, []).world)
     m = world.model
     g = m.geom("robot_3_chassis")
     assert g.size[0] == pytest.approx(0.105) and 2 * g.size[1] == pytest.approx(0.192)
@@ -51,7 +51,7 @@ def test_turtlebot_sized_robots():
 def test_robots_touch_through_a_sphere_of_the_chassis_radius_the_chassis_is_sensed():
     """The contact proxy: a sphere of the chassis radius at mid-height, reaching neither above the box nor the
     walls (so in the plane its contacts are the chassis's); the cylinder keeps the mass and is what rays hit."""
-    cfg = make_config().world
+    cfg = load_config(None, []).world
     m = World(cfg).model
     chassis, sphere = m.geom("robot_3_chassis"), m.geom("robot_3_contact")
     assert chassis.contype == 0 and chassis.conaffinity == 0 and sphere.contype != 0

@@ -133,10 +133,10 @@ def test_other_beam_counts_match_mujoco(n_beams):
     _assert_same(w, n_beams=n_beams)
 
 
-def test_hand_made_cases_match_mujoco(parked_poses, far_boxes):
+def test_hand_made_cases_match_mujoco(arena):
     w = _world(1, "world.obstacles.0.height_m=0.17")  # the beams' plane is obstacle 0's top face
     r = w.cfg.robot.radius_m
-    robots = parked_poses(10)
+    robots = arena.parked(10)
     robots[0] = (4.7, 4.7, math.pi / 4)  # beam 0 at the north-east inner corner
     robots[1] = (0.0, 0.0, 0.0)  # touching robot 2
     robots[2] = (2 * r, 0.0, 0.5)
@@ -147,7 +147,7 @@ def test_hand_made_cases_match_mujoco(parked_poses, far_boxes):
     ob0 = w.cfg.obstacles[0]  # grazing obstacle 0's top edge
     robots[6] = (ob0.x_m - 1.0, ob0.y_m, 0.0)
     robots[7] = (-4.9, 0.0, math.pi)  # beam 0 square onto the west wall, 0.1 m away
-    w.reset([0], robot_poses=robots[None], box_poses=far_boxes()[None])
+    w.reset([0], robot_poses=robots[None], box_poses=arena.boxes_far()[None])
     dist, geom = _assert_same(w)
     m = w.model
     assert geom[0, 0, 0] in (m.geom("wall_north").id, m.geom("wall_east").id)
@@ -158,7 +158,7 @@ def test_hand_made_cases_match_mujoco(parked_poses, far_boxes):
     assert geom[0, 7, 0] == m.geom("wall_west").id and dist[0, 7, 0] == pytest.approx(0.1)
     for eps in (1e-12, 1e-9, 0.0, -1e-9, -1e-12):  # the tangent beam swept across the cylinder's edge
         robots[5, 1] = ob.y_m - ob.radius_m + eps
-        w.reset([0], robot_poses=robots[None], box_poses=far_boxes()[None])
+        w.reset([0], robot_poses=robots[None], box_poses=arena.boxes_far()[None])
         _assert_same(w)
 
 

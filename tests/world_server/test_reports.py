@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tests.conftest import make_config
 from zenfleet.comm.messages import RobotReport
+from zenfleet.config import load_config
 from zenfleet.grid import GridSpec
 from zenfleet.world_server.reports import FleetReports, check_ledger, join_reports
 
@@ -55,7 +55,7 @@ class _World:
 
 
 def test_a_timeline_row_counts_the_robots_that_reported_that_tick_as_live():
-    reports = FleetReports(make_config(f"world.n_robots={N}"), _World())
+    reports = FleetReports(load_config(None, [f"world.n_robots={N}"]), _World())
     assert reports.timeline_row(5) is None and reports.missing([0, 1, 2], 5) == [0, 1, 2]
     reports.latest = {0: _report(0, {1: 4}, {}), 1: _report(1, {}, {0: 4})}
     reports.latest[1].logodds[:] = -3.0  # robot 1 knows every cell is free

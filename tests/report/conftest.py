@@ -1,9 +1,10 @@
-"""A small synthetic results table shaped like the grids' (known effects, seeded)."""
+"""Report fixtures: a small synthetic results table shaped like the grids' (known effects, seeded)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+import pytest
 
 EFFECT = {"fc": 0.0, "ring": 20.0, "sw": 40.0, "mh": 60.0}
 
@@ -21,7 +22,7 @@ def _row(rng, experiment, topology, hidden, replicate, block, **extra):
             "corr_m00": corr[0], "corr_m01": corr[1], "corr_m10": corr[1], "corr_m11": corr[3]}
 
 
-def results_table(seed: int = 0) -> pd.DataFrame:
+def _results_table(seed: int = 0) -> pd.DataFrame:
     rng = np.random.default_rng(seed)
     rows = []
     for t in EFFECT:
@@ -42,3 +43,9 @@ def results_table(seed: int = 0) -> pd.DataFrame:
     scale = df["experiment"] == "scale"
     df.loc[scale, "score"] = 5 * np.minimum(np.log2(df.loc[scale, "hidden"]), 10) + rng.normal(0, 0.5, scale.sum())
     return df
+
+
+@pytest.fixture
+def results_table() -> pd.DataFrame:
+    """The table of seed 0, a fresh copy for each test."""
+    return _results_table(0)
