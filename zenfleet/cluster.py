@@ -58,18 +58,19 @@ def _reachable(address: str, timeout_s: float = 5.0) -> None:
 
 @dataclass(frozen=True)
 class ClusterInfo:
-    address: str
+    """What the driver sees of the cluster when it joins."""
+
     nodes: int  # alive nodes
     cpus: float  # CPUs of all alive nodes
     largest_node_cpus: float
 
 
-def _info(address: str) -> ClusterInfo:
+def _info() -> ClusterInfo:
     import ray
 
     alive = [n for n in ray.nodes() if n.get("Alive")]
     cpus = [float(n.get("Resources", {}).get("CPU", 0.0)) for n in alive]
-    return ClusterInfo(address, len(alive), sum(cpus), max(cpus, default=0.0))
+    return ClusterInfo(len(alive), sum(cpus), max(cpus, default=0.0))
 
 
 @contextmanager
@@ -104,7 +105,7 @@ def connect(address: str) -> Iterator[ClusterInfo]:
         # Ray prints what it hears of the cluster (a node that died, ...) on stdout: stderr keeps stdout the
         # command's own (--json).
         with redirect_stdout(sys.stderr):
-            yield _info(address)
+            yield _info()
     finally:
         ray.shutdown()
         if temp_dir is not None:
@@ -349,15 +350,15 @@ class RayCollectors:
 
     def collect(self, steps: int) -> tuple:
         weights = self._ray.put({"policy": self.policy.state_dict(), "critic": self.critic.state_dict()})
-        try:
-            results = self._ray.get([w.collect.remote(steps, weights) for w in self.workers])
-        except self._ray.exceptions.RayError as exc:
-            raise ClusterError(f"a rollout worker was lost: {type(exc).__name__}: {exc}") from None
+        results = self._gather([w.collect.remote(steps, weights) for w in self.workers])
         self.episodes = [e for _, _, episodes in results for e in episodes]
         return self._merge([(batch, info) for batch, info, _ in results])
 
     def rng_states(self) -> list[dict]:
+        return self._gather([w.rng_state.remote() for w in self.workers])
+
+    def _gather(self, refs: list) -> list:
         try:
-            return self._ray.get([w.rng_state.remote() for w in self.workers])
+            return self._ray.get(refs)
         except self._ray.exceptions.RayError as exc:
             raise ClusterError(f"a rollout worker was lost: {type(exc).__name__}: {exc}") from None
