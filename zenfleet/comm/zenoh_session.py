@@ -25,8 +25,11 @@ DEFAULT_MAX_MESSAGE_BYTES = 1 << 20
 # a process that is leaving anyway waits this long for it, then leaves without it (close_within).
 CLOSE_WAIT_S = 2.0
 # When a session's router link goes, zenoh reports it and the liveliness tokens it takes with it in either order
-# (measured), within this: a token gone this shortly before the link went went with the link.
-LINK_RACE_S = 0.05
+# (measured), within this: a token gone this shortly before the link went went with the link. 50 ms held on a
+# quiet machine; under CI load a router restart once had a token go more than 50 ms before the link did (a
+# robot counted lost that never left), so the margin is wider. Only unplanned losses wait for it: a kill the
+# world asked for counts at once.
+LINK_RACE_S = 0.25
 
 
 def _b64(pem: str) -> str:
