@@ -94,6 +94,11 @@ class RayTestCluster:
         from ray.cluster_utils import Cluster
 
         self.temp_dir = tempfile.mkdtemp(prefix="zf-ray-")  # short: Ray's socket paths live under it
+        # Ray's Cluster writes the head's address to $RAY_TMPDIR/ray/ray_current_cluster whatever temp_dir says,
+        # and fails where that folder does not exist (a fresh machine) or is another user's: keep it ours.
+        self._ray_tmpdir = os.environ.get("RAY_TMPDIR")
+        os.environ["RAY_TMPDIR"] = self.temp_dir
+        os.makedirs(os.path.join(self.temp_dir, "ray"))
         loopback = {"node_ip_address": "127.0.0.1", "temp_dir": self.temp_dir}
         self.cluster = Cluster(initialize_head=True, shutdown_at_exit=True,
                                head_node_args={**loopback, "num_cpus": 0, "include_dashboard": False})
@@ -130,6 +135,10 @@ class RayTestCluster:
 
         self.cluster.shutdown()
         shutil.rmtree(self.temp_dir, ignore_errors=True)
+        if self._ray_tmpdir is None:
+            os.environ.pop("RAY_TMPDIR", None)
+        else:
+            os.environ["RAY_TMPDIR"] = self._ray_tmpdir
 
 
 

@@ -76,6 +76,20 @@ def test_same_seed_same_run(tmp_path):
     assert json.loads(a.stdout)["map_accuracy"] == json.loads(b.stdout)["map_accuracy"]
 
 
+def test_sim_ends_with_what_to_do_next_in_its_folder(tmp_path):
+    run = tmp_path / "n"
+    out = zenfleet("sim", "--seconds", "2", "--out", str(run))
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    steps = lines[lines.index("  next:") + 1:]  # the summary's last block
+    assert steps and all(line.startswith("    ") for line in steps), steps
+    assert any(line.split()[1] == f"{run / 'figures'}/maps.png" for line in steps)  # the real folder's figures
+    assert any(line.endswith(": zenfleet sim --seconds 2 --viz save") for line in steps)  # no --out: it is full
+    assert any("--set faults.packet_loss=0.2" in line for line in steps)
+    out = zenfleet("sim", "--seconds", "2", "--out", str(tmp_path / "j"), "--json")
+    assert out.returncode == 0 and json.loads(out.stdout)["run_dir"] == str(tmp_path / "j")  # JSON alone
+
+
 def _wait_for(path: Path, proc: subprocess.Popen, timeout_s: float = 120) -> None:
     deadline = time.monotonic() + timeout_s
     while not path.exists():

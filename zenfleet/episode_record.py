@@ -12,7 +12,7 @@ from zenfleet.run_record import METRICS_EVERY_TICKS, RunFiles
 
 
 class EpisodeRecorder:
-    """What an episode leaves in its run folder (README, Run folders), written as it happens: a trajectory.csv
+    """What an episode leaves in its run folder (docs/run-folders.md), written as it happens: a trajectory.csv
     row per robot per tick, a timeline.csv row every fleet.report_every_ticks, metrics.json every
     METRICS_EVERY_TICKS (partial) and at the end, events.jsonl; maps.npz and the figures at the end. `viz` (a
     zenfleet.viz WorldViz, or None) gets the same ticks, events and timeline rows.

@@ -123,7 +123,7 @@ class RunFiles:
 
 
 class RunRecord(RunFiles):
-    """The run folder contract (README, Run folders), written so that a killed run stays readable.
+    """The run folder contract (docs/run-folders.md), written so that a killed run stays readable.
 
     Created before anything runs, with config.toml and manifest.json (run_id, resolved config, seed,
     versions, status "running"), then the RunFiles; `finish` stamps the final status. A SIGKILLed run thus

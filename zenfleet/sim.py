@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from pathlib import Path
 
@@ -11,8 +12,15 @@ from zenfleet.config import Config
 from zenfleet.config.cli import add_config_args, config_from_args, report_config_error
 from zenfleet.config.errors import POSITIVE, ConfigError, flags_named
 from zenfleet.run_record import RunRecord, interrupt_on_sigterm, run_location
+from zenfleet.viz.figures import FIGURES
+from zenfleet.viz.rrd import RECORDING
 
 POLICY_KINDS = ("baseline", "wander", "random", "network")
+NEXT_LINE_CHARS = 110  # a "next:" line this long or longer says which flags to add instead of the whole command
+NEXT_INDENT = "    "
+# Flags a suggested rerun leaves out (they name this run's folder, or print JSON), with how many values follow
+# them (-1: one or more); --viz and --mode also when the suggestion sets them again.
+RERUN_DROPPED = {"--out": 1, "--run-id": 1, "--json": 0, "--viz": -1, "--mode": 1}
 
 
 def add_episode_args(parser: argparse.ArgumentParser) -> None:
@@ -104,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(metrics, indent=2))
     else:
         print_summary(metrics)
+        print_next_steps(next_steps(record.path, record.manifest["argv"], n_robots=cfg.world.n_robots))
     return 0
 
 
@@ -121,6 +130,67 @@ def print_summary(m: dict) -> None:
         print(f"  world per step: physics {ms['physics']:.2f} ms, lidar {ms['lidar']:.2f} ms, sensors "
               f"{ms['sensors']:.2f} ms; controller {m['controller_ms_per_tick']:.2f} ms")
     print(f"  run folder: {m['run_dir']}")
+
+
+def next_steps(run_dir: Path, argv: list[str], *, n_robots: int, mode: str = "lockstep",
+               status: str = "completed") -> list[str]:
+    """The summary's "next:" lines for a run folder, copy-pasteable: its recording in the viewer (or how to
+    record the next run), its figures, and how to inject faults next time. `argv` is how the run was made
+    (the manifest's: ["run" | "sim", flags...]); `mode` the fleet's. A run that did not end completed or
+    degraded gets only what its folder holds: no rerun advice."""
+    fleet, finished = argv[0] == "run", status in ("completed", "degraded")
+    lines = []
+    if (run_dir / RECORDING).is_file():
+        lines.append(f"view it: zenfleet view {shlex.quote(str(run_dir))}")
+    elif finished:
+        lines.append(_suggest("record it (--viz spawn: watch live)", argv, "--viz", "save"))
+    pngs = sorted(p.name for p in (run_dir / FIGURES).glob("*.png"))
+    if pngs:
+        lines.append(f"figures: {shlex.quote(str(run_dir / FIGURES / pngs[0]))} {' '.join(pngs[1:])}".rstrip())
+    if not finished:
+        return lines
+    fault = f"zenfleet fault --run RUN_FOLDER kill {max(0, min(3, n_robots - 1))}"  # a robot the run has
+    if not fleet:  # the twin runs in one process with nothing listening: faults come from its config
+        lines.append(_suggest("faults (in config only)", argv, "--set", "faults.packet_loss=0.2"))
+    elif mode == "lockstep":  # a lockstep run is over before one can type: real time paces it
+        lines += [_suggest("live faults need time to type", argv, "--mode", "realtime"),
+                  f"  then in a second terminal (RUN_FOLDER is printed at its start): {fault}"]
+    else:
+        lines += ["live faults, in a second terminal while a run goes (RUN_FOLDER is printed at its start):",
+                  f"  {fault}"]
+    return lines
+
+
+def rerun_command(argv: list[str], *extra: str) -> str:
+    """`zenfleet` with the run's argv, less the flags that name its folder (a rerun would find it full) or
+    print JSON, and less the flag `extra` sets again, then `extra`."""
+    dropped = {flag: n for flag, n in RERUN_DROPPED.items() if flag not in ("--viz", "--mode") or flag == extra[0]}
+    kept, i = [], 1
+    while i < len(argv):
+        word, i = argv[i], i + 1
+        name, eq, _ = word.partition("=")
+        # argparse takes unambiguous prefixes (--ou for --out): any that reached the run named one flag
+        flag = next((f for f in dropped if len(name) > 2 and name.startswith("--") and f.startswith(name)), None)
+        if flag is None:
+            kept.append(word)
+        elif not eq and dropped[flag]:
+            i += 1
+            while dropped[flag] < 0 and i < len(argv) and not argv[i].startswith("-"):
+                i += 1
+    return shlex.join(["zenfleet", argv[0], *kept, *extra])
+
+
+def print_next_steps(lines: list[str]) -> None:
+    if lines:
+        print("  next:")
+        for line in lines:
+            print(f"{NEXT_INDENT}{line}")
+
+
+def _suggest(what: str, argv: list[str], *extra: str) -> str:
+    """"what: the same command with extra", or, where that makes too long a line, which flags to add."""
+    line = f"{what}: {rerun_command(argv, *extra)}"
+    return line if len(NEXT_INDENT + line) < NEXT_LINE_CHARS else f"{what}: add {shlex.join(extra)} to the command"
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ def test_run_writes_the_run_folder_and_audit_trail(tmp_path):
                    "--topology", "ring")
     assert out.returncode == 0, out.stderr
     assert "transport" in out.stdout and "robot processes" in out.stdout
+    assert out.stdout.startswith(f"run folder: {run}  (")  # --quiet too: the folder for `zenfleet fault`
     manifest = json.loads((run / "manifest.json").read_text())
     assert manifest["status"] == "completed" and manifest["mode"] == "lockstep" and manifest["cpu_flags"]
     assert manifest["router_endpoint"].startswith("tcp/127.0.0.1:")
@@ -50,6 +51,23 @@ def test_run_writes_the_run_folder_and_audit_trail(tmp_path):
     assert {"episode_started", "fleet_started", "run_finished"} <= {e["kind"] for e in events}
     assert all("tick" in e for e in events)
     assert not any(alive(pid) for pid in manifest["processes"].values())
+
+
+def test_run_names_its_folder_before_the_first_tick_and_ends_with_what_next(tmp_path):
+    run = tmp_path / "next"
+    out = subprocess.run([sys.executable, "-m", "zenfleet", "run", "--seconds", "2", "--out", str(run), "--set",
+                          "world.n_robots=3"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         timeout=300)  # one stream: the start line (stdout) against the progress lines (stderr)
+    assert out.returncode == 0, out.stdout
+    lines = out.stdout.splitlines()
+    first_tick = next(i for i, line in enumerate(lines) if line.startswith("tick "))
+    start = next(i for i, line in enumerate(lines) if line.startswith("run folder: "))
+    assert start < first_tick and f"zenfleet fault --run {run} status" in lines[start]
+    steps = lines[lines.index("  next:") + 1:]
+    assert any(line.endswith(": zenfleet run --seconds 2 --set world.n_robots=3 --viz save") for line in steps)
+    assert any(line.split()[1] == f"{run / 'figures'}/maps.png" for line in steps)
+    assert any("--mode realtime" in line for line in steps)  # lockstep: over before one could type
+    assert any(line.endswith("zenfleet fault --run RUN_FOLDER kill 2") for line in steps)  # robots 0..2
 
 
 def test_processes_carry_their_names(tmp_path):

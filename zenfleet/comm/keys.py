@@ -1,4 +1,4 @@
-"""The key scheme of a run (README, Key scheme); every key a process uses is built here."""
+"""The key scheme of a run (docs/fleet.md, Key scheme); every key a process uses is built here."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""`zenfleet config`: print the resolved configuration (defaults, preset, overrides) or say what is wrong."""
+"""`zenfleet config`: print the resolved configuration (or what is wrong with it), or the reference of every key."""
 
 from __future__ import annotations
 
@@ -37,12 +37,21 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="zenfleet config", description=__doc__)
     add_config_args(parser)
     parser.add_argument("--out", metavar="PATH", help="write the resolved TOML here instead of stdout")
+    parser.add_argument("--reference", action="store_true",
+                        help="print the configuration reference (every key: type, default, unit, range) as markdown")
     args = parser.parse_args(argv)
+    if args.reference and (args.config or args.overrides or args.seed is not None):
+        parser.error("--reference describes the schema: it takes no --config, --set or --seed")
     try:
         cfg = config_from_args(args)
     except ConfigError as exc:
         return report_config_error(parser.prog, exc)
-    text = dumps_toml(config_to_dict(cfg))
+    if args.reference:
+        from zenfleet.config.reference import reference_markdown
+
+        text = reference_markdown()
+    else:
+        text = dumps_toml(config_to_dict(cfg))
     if args.out:
         try:
             with open(args.out, "w") as fh:

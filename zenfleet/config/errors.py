@@ -42,14 +42,19 @@ class Range:
 
     def describe(self) -> str:
         what = self.what or ("an integer" if self.integer else "a finite number")
+        bounds = self.bounds()
+        return f"{what} {bounds}" if bounds else what
+
+    def bounds(self) -> str:
+        """The bounds alone: "in [0, 1)", ">= 0", or "" when there are none."""
         if self.lo is not None and self.hi is not None:
-            return (f"{what} in {'(' if self.lo_open else '['}{_fmt(self.lo)}, "
+            return (f"in {'(' if self.lo_open else '['}{_fmt(self.lo)}, "
                     f"{_fmt(self.hi)}{')' if self.hi_open else ']'}")
         if self.lo is not None:
-            return f"{what} {'>' if self.lo_open else '>='} {_fmt(self.lo)}"
+            return f"{'>' if self.lo_open else '>='} {_fmt(self.lo)}"
         if self.hi is not None:
-            return f"{what} {'<' if self.hi_open else '<='} {_fmt(self.hi)}"
-        return what
+            return f"{'<' if self.hi_open else '<='} {_fmt(self.hi)}"
+        return ""
 
     def problem(self, value: object) -> str | None:
         """None if `value` obeys the rule, else what is wrong with it."""
@@ -95,6 +100,9 @@ POSITIVE = Range(0.0, lo_open=True)
 NON_NEGATIVE = Range(0.0)
 WAIT_S = Range(0.0, MAX_WAIT_S, lo_open=True)
 SEED = Range(0, MAX_SEED, integer=True)
+# Fault parameters, the same in a config file and in a live command (zenfleet.fault_injection.state).
+BURST_LENGTH = Range(1.0, 1e6, what="a burst length in messages")
+DELAY = Range(0.0, 10_000.0, what="a delay in ticks (lockstep) or ms (real time)")
 
 
 def require(ok: bool, key: str, message: str) -> None:

@@ -14,6 +14,7 @@ from typing import Any
 
 from zenfleet.config.errors import ConfigError
 from zenfleet.config.schema import Config
+from zenfleet.config.setting import check_settings
 
 T = typing.TypeVar("T")
 
@@ -123,7 +124,7 @@ def _dump_table(table: dict[str, Any], path: list[str], lines: list[str], header
         elif isinstance(value, list) and value and all(isinstance(x, dict) for x in value):
             arrays.append((key, value))
         else:
-            lines.append(f"{_key(key)} = {_scalar(value)}")
+            lines.append(f"{_key(key)} = {toml_value(value)}")
     for key, value in subtables:
         dotted = ".".join(_key(k) for k in [*path, key])
         _dump_table(value, [*path, key], lines, f"[{dotted}]")
@@ -137,7 +138,7 @@ def _key(key: str) -> str:
     return key if key.replace("_", "").replace("-", "").isalnum() else json.dumps(key)
 
 
-def _scalar(value: Any) -> str:
+def toml_value(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, int):
@@ -150,7 +151,7 @@ def _scalar(value: Any) -> str:
     if isinstance(value, str):
         return json.dumps(value)
     if isinstance(value, list):
-        return "[" + ", ".join(_scalar(x) for x in value) + "]"
+        return "[" + ", ".join(toml_value(x) for x in value) + "]"
     raise TypeError(f"cannot write {type(value).__name__} to TOML")
 
 
@@ -173,12 +174,13 @@ def _build(cls: type[T], data: Any, path: str) -> T:
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             raise ConfigError(key, "required key is missing")
     obj = cls(**kwargs)
-    validate = getattr(obj, "validate", None)
-    if validate is not None:
-        try:
+    try:
+        check_settings(obj)  # each key's own range, then the rules between keys
+        validate = getattr(obj, "validate", None)
+        if validate is not None:
             validate()
-        except ConfigError as exc:
-            raise exc.under(path) from None
+    except ConfigError as exc:
+        raise exc.under(path) from None
     return obj
 
 

@@ -5,16 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from zenfleet.config.errors import (
-    MAX_WAIT_S,
-    PROBABILITY,
-    ConfigError,
-    Range,
-    require,
-    require_int,
-    require_non_negative,
-    require_positive,
-)
+from zenfleet.config.errors import MAX_WAIT_S, PROBABILITY, ConfigError, Range, require
+from zenfleet.config.setting import setting
 
 MAX_ROBOTS = 1000  # a fleet's size: the router's ACL, the certificates and the id lists all scale with it
 MAX_EPISODE_STEPS = 10_000_000  # 23 simulated days at 0.2 s: anything more is a typo
@@ -27,6 +19,9 @@ SIZE_M = Range(0.0, 100.0, lo_open=True)  # a body's dimension
 MASS_KG = Range(0.0, 1000.0, lo_open=True)
 FRICTION = Range(0.0, 10.0)
 NOISE = Range(0.0, 100.0)  # a standard deviation, in its quantity's unit
+COORD = Range()  # a position: finite; the arena bounds it (WorldConfig)
+SPEED = Range(0.0, 100.0, lo_open=True)
+GAIN = Range(0.0, 1e6, lo_open=True)  # a servo's gain or saturation
 
 # Colour names a box / goal zone may use, with their display RGB.
 PALETTE: dict[str, tuple[float, float, float]] = {
@@ -46,14 +41,10 @@ PALETTE: dict[str, tuple[float, float, float]] = {
 class Rect:
     """Axis-aligned rectangle given by its centre and size, in metres (arena frame, origin at the centre)."""
 
-    x_m: float
-    y_m: float
-    width_m: float
-    height_m: float
-
-    def validate(self) -> None:
-        require_number_fields(self, ("x_m", "y_m"), Range())  # finite; the arena bounds them
-        require_number_fields(self, ("width_m", "height_m"), SIZE_M)
+    x_m: float = setting(doc="centre, east", rule=COORD, bound="inside the arena")
+    y_m: float = setting(doc="centre, north", rule=COORD, bound="inside the arena")
+    width_m: float = setting(doc="size along x", rule=SIZE_M)
+    height_m: float = setting(doc="size along y", rule=SIZE_M)
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
@@ -64,44 +55,37 @@ class Rect:
 
 @dataclass(frozen=True)
 class ArenaConfig:
-    size_m: float = 10.0
-    wall_thickness_m: float = 0.1
-    wall_height_m: float = 0.5
-    floor_friction: float = 0.5  # sliding friction between boxes and the floor (robots do not touch it)
+    """The square arena inside its walls."""
 
-    def validate(self) -> None:
-        require_positive(self.size_m, "size_m", 1000.0)
-        require_number_fields(self, ("wall_thickness_m", "wall_height_m"), SIZE_M)
-        FRICTION.check(self.floor_friction, "floor_friction")
+    size_m: float = setting(10.0, "side of the square arena, inside the walls", rule=Range(0.0, 1000.0, lo_open=True))
+    wall_thickness_m: float = setting(0.1, "thickness of the four walls", rule=SIZE_M)
+    wall_height_m: float = setting(0.5, "height of the walls (above the LiDAR plane)", rule=SIZE_M)
+    floor_friction: float = setting(0.5, "sliding friction between boxes and the floor (robots do not touch it)",
+                                    rule=FRICTION)
 
 
 @dataclass(frozen=True)
 class ObstacleConfig:
     """A static cylinder."""
 
-    x_m: float
-    y_m: float
-    radius_m: float = 0.2
-    height_m: float = 0.5
-
-    def validate(self) -> None:
-        require_number_fields(self, ("x_m", "y_m"), Range())  # finite; the arena bounds them
-        require_number_fields(self, ("radius_m", "height_m"), SIZE_M)
+    x_m: float = setting(doc="centre, east", rule=COORD, bound="inside the arena")
+    y_m: float = setting(doc="centre, north", rule=COORD, bound="inside the arena")
+    radius_m: float = setting(0.2, "cylinder radius", rule=SIZE_M)
+    height_m: float = setting(0.5, "cylinder height", rule=SIZE_M)
 
 
 @dataclass(frozen=True)
 class GoalZoneConfig:
     """A colour-matched goal zone (visual only: boxes and robots pass through it). One box per zone."""
 
-    colour: str
-    x_m: float
-    y_m: float
-    width_m: float = 1.0
-    height_m: float = 1.0
+    colour: str = setting(doc="the colour of its box", bound=f"one of {', '.join(PALETTE)}")
+    x_m: float = setting(doc="centre, east", rule=COORD, bound="inside the arena")
+    y_m: float = setting(doc="centre, north", rule=COORD, bound="inside the arena")
+    width_m: float = setting(1.0, "size along x", rule=SIZE_M)
+    height_m: float = setting(1.0, "size along y", rule=SIZE_M)
 
     def validate(self) -> None:
         require(self.colour in PALETTE, "colour", f"unknown colour {self.colour!r} (known: {sorted(PALETTE)})")
-        self.rect.validate()
 
     @property
     def rect(self) -> Rect:
@@ -110,67 +94,52 @@ class GoalZoneConfig:
 
 @dataclass(frozen=True)
 class BoxConfig:
-    """The pushable cubes. Mass and floor friction decide how hard pushing is (see README, Pushing)."""
+    """The pushable cubes. Mass and floor friction decide how hard pushing is (docs/world.md, Pushing)."""
 
-    size_m: float = 0.3
-    mass_kg: float = 1.5
-    min_clearance_m: float = 0.3  # between boxes, and box to obstacle, at reset
-
-    def validate(self) -> None:
-        SIZE_M.check(self.size_m, "size_m")
-        MASS_KG.check(self.mass_kg, "mass_kg")
-        require_non_negative(self.min_clearance_m, "min_clearance_m", 100.0)
+    size_m: float = setting(0.3, "cube side", rule=SIZE_M)
+    mass_kg: float = setting(1.5, "one robot moves it slowly, two faster", rule=MASS_KG)
+    min_clearance_m: float = setting(0.3, "gap between boxes, and from a box to a cylinder, at reset",
+                                     rule=Range(0.0, 100.0))
 
 
 @dataclass(frozen=True)
 class RobotConfig:
     """TurtleBot3 Burger-sized differential-drive robot, driven by velocity servos along its heading."""
 
-    radius_m: float = 0.105
-    height_m: float = 0.192
-    mass_kg: float = 1.0
-    wheel_base_m: float = 0.16
-    forward_speed_mps: float = 0.3
-    reverse_speed_mps: float = 0.2
-    turn_rate_radps: float = 0.8
+    radius_m: float = setting(0.105, "body radius", rule=SIZE_M)
+    height_m: float = setting(0.192, "body height", rule=SIZE_M)
+    mass_kg: float = setting(1.0, "body mass", rule=MASS_KG)
+    wheel_base_m: float = setting(0.16, "for the odometry model", rule=SIZE_M)
+    forward_speed_mps: float = setting(0.3, "action 0 (forward)", rule=SPEED)
+    reverse_speed_mps: float = setting(0.2, "action 4 (reverse)", rule=SPEED)
+    turn_rate_radps: float = setting(0.8, "actions 1 and 2 (turn left, right)", rule=SPEED)
     # Proportional velocity servo (force = gain * speed error, saturating): the low-level tracking loop.
-    speed_gain_n_per_mps: float = 40.0
-    force_limit_n: float = 12.0
-    lateral_gain_n_per_mps: float = 400.0  # forbids sideways slip up to the tyres' grip
-    lateral_force_limit_n: float = 8.0
-    turn_gain_nm_per_radps: float = 0.2
-    torque_limit_nm: float = 0.5
-    contact_friction: float = 0.3  # robot against boxes, walls and robots
-    start_clearance_m: float = 0.05  # minimum gap between robots at reset
-
-    def validate(self) -> None:
-        require_number_fields(self, ("radius_m", "height_m", "wheel_base_m"), SIZE_M)
-        MASS_KG.check(self.mass_kg, "mass_kg")
-        require_number_fields(self, ("forward_speed_mps", "reverse_speed_mps", "turn_rate_radps"),
-                              Range(0.0, 100.0, lo_open=True))
-        require_number_fields(self, ("speed_gain_n_per_mps", "force_limit_n", "lateral_gain_n_per_mps",
-                                     "lateral_force_limit_n", "turn_gain_nm_per_radps", "torque_limit_nm"),
-                              Range(0.0, 1e6, lo_open=True))
-        FRICTION.check(self.contact_friction, "contact_friction")
-        require_non_negative(self.start_clearance_m, "start_clearance_m", 100.0)
+    speed_gain_n_per_mps: float = setting(40.0, "forward servo: force per speed error", rule=GAIN)
+    force_limit_n: float = setting(12.0, "forward servo saturation (the stall force)", rule=GAIN)
+    lateral_gain_n_per_mps: float = setting(400.0, "lateral grip: forbids sideways slip up to the tyres' grip",
+                                            rule=GAIN)
+    lateral_force_limit_n: float = setting(8.0, "lateral grip saturation: a harder shove slides the robot",
+                                           rule=GAIN)
+    turn_gain_nm_per_radps: float = setting(0.2, "yaw servo gain", rule=GAIN)
+    torque_limit_nm: float = setting(0.5, "yaw servo saturation", rule=GAIN)
+    contact_friction: float = setting(0.3, "robot against boxes, walls and robots", rule=FRICTION)
+    start_clearance_m: float = setting(0.05, "minimum gap between robots at reset", rule=Range(0.0, 100.0))
 
 
 @dataclass(frozen=True)
 class LidarConfig:
-    n_beams: int = 360
-    max_range_m: float = 8.0
-    min_range_m: float = 0.12
-    noise_std_m: float = 0.01
-    dropout_prob: float = 0.0  # a beam returns nothing (reported at max range)
-    height_m: float = 0.17
+    """The 2-D laser scanner: beams evenly over 360 deg, beam 0 straight ahead, counter-clockwise."""
+
+    n_beams: int = setting(360, "beams over 360 deg", rule=Range(1, 10_000, integer=True))
+    max_range_m: float = setting(8.0, "no return reads this", rule=Range(0.0, 1000.0, lo_open=True))
+    min_range_m: float = setting(0.12, "closer returns read max_range_m, like the TurtleBot's LDS",
+                                 bound="in [0, max_range_m)")
+    noise_std_m: float = setting(0.01, "Gaussian range noise", rule=NOISE)
+    dropout_prob: float = setting(0.0, "a beam returns nothing (reads max_range_m)", rule=PROBABILITY)
+    height_m: float = setting(0.17, "scan plane height", rule=SIZE_M)
 
     def validate(self) -> None:
-        require_int(self.n_beams, "n_beams", 1, 10_000)
-        require_positive(self.max_range_m, "max_range_m", 1000.0)
         Range(0.0, self.max_range_m, hi_open=True).check(self.min_range_m, "min_range_m")
-        NOISE.check(self.noise_std_m, "noise_std_m")
-        PROBABILITY.check(self.dropout_prob, "dropout_prob")
-        SIZE_M.check(self.height_m, "height_m")
 
 
 @dataclass(frozen=True)
@@ -178,37 +147,29 @@ class OdometryConfig:
     """Wheel odometry (distance; heading comes from the gyro): a per-wheel scale error drawn at reset plus
     per-step noise. Heading drift is set by world.imu.gyro_bias_std_radps."""
 
-    wheel_scale_std: float = 0.01
-    noise_std_m_per_sqrt_m: float = 0.005
-
-    def validate(self) -> None:
-        require_non_negative(self.wheel_scale_std, "wheel_scale_std", 1.0)
-        NOISE.check(self.noise_std_m_per_sqrt_m, "noise_std_m_per_sqrt_m")
+    wheel_scale_std: float = setting(0.01, "per-wheel scale error (drift), drawn at reset", rule=Range(0.0, 1.0))
+    noise_std_m_per_sqrt_m: float = setting(0.005, "per-step wheel noise, per sqrt(m) travelled", rule=NOISE)
 
 
 @dataclass(frozen=True)
 class ImuConfig:
-    gyro_noise_std_radps: float = 0.005
-    gyro_bias_std_radps: float = 0.0005  # after the start-up calibration at standstill (TurtleBot3 does one)
-    accel_noise_std_mps2: float = 0.05
+    """Gyro (yaw rate, the heading's source) and accelerometer."""
 
-    def validate(self) -> None:
-        require_number_fields(self, ("gyro_noise_std_radps", "gyro_bias_std_radps", "accel_noise_std_mps2"), NOISE)
+    gyro_noise_std_radps: float = setting(0.005, "yaw-rate noise", rule=NOISE)
+    gyro_bias_std_radps: float = setting(0.0005, "per-robot bias after the start-up calibration at standstill "
+                                                 "(TurtleBot3 does one): the heading drift", rule=NOISE)
+    accel_noise_std_mps2: float = setting(0.05, "body-frame acceleration noise", rule=NOISE)
 
 
 @dataclass(frozen=True)
 class BoxDetectorConfig:
     """Colour-blob detector: boxes in line of sight within range and field of view."""
 
-    range_m: float = 4.0
-    fov_deg: float = 360.0
-    range_noise_std_m: float = 0.02
-    bearing_noise_std_rad: float = 0.01
-
-    def validate(self) -> None:
-        require_positive(self.range_m, "range_m", 1000.0)
-        require_positive(self.fov_deg, "fov_deg", 360.0)
-        require_number_fields(self, ("range_noise_std_m", "bearing_noise_std_rad"), NOISE)
+    range_m: float = setting(4.0, "detection range (to the box centre)", rule=Range(0.0, 1000.0, lo_open=True))
+    fov_deg: float = setting(360.0, "field of view, centred ahead (the paper names no camera)",
+                             rule=Range(0.0, 360.0, lo_open=True))
+    range_noise_std_m: float = setting(0.02, "Gaussian noise on a detection's range", rule=NOISE)
+    bearing_noise_std_rad: float = setting(0.01, "Gaussian noise on a detection's bearing", rule=NOISE)
 
 
 DEFAULT_OBSTACLES = (
@@ -227,17 +188,24 @@ DEFAULT_GOAL_ZONES = (
 
 @dataclass(frozen=True)
 class WorldConfig:
-    n_robots: int = 10
-    ctrl_dt_s: float = 0.2
-    sim_dt_s: float = 0.005
-    episode_steps: int = 1500
-    delivery_hold_s: float = 5.0
-    map_cell_m: float = 0.1
+    """The arena, its bodies and sensors, and the clock: a control step of ctrl_dt_s is sim_dt_s physics steps."""
+
+    n_robots: int = setting(10, "fleet size N (must fit the start zone)", rule=ROBOTS, unit="robots")
+    ctrl_dt_s: float = setting(0.2, "control step: one sensor frame and one action per robot",
+                               rule=Range(0.001, 10.0))
+    sim_dt_s: float = setting(0.005, "physics step", rule=Range(0.0, lo_open=True),
+                              bound="divides ctrl_dt_s, at most 10000 per control step")
+    episode_steps: int = setting(1500, "control steps before truncation (1500 x 0.2 s = 300 s)", rule=EPISODE_STEPS,
+                                 unit="control steps")
+    delivery_hold_s: float = setting(5.0, "a box must stay in its zone this long to count as delivered",
+                                     rule=Range(0.0, MAX_WAIT_S))
+    map_cell_m: float = setting(0.1, "ground-truth (and every robot's map) cell size", rule=Range(0.0, lo_open=True),
+                                bound=f"below half the arena; at most {MAX_MAP_CELLS_PER_SIDE} cells across")
     arena: ArenaConfig = ArenaConfig()
-    start_zone: Rect = Rect(0.0, -3.7, 2.0, 2.0)
-    box_region: Rect = Rect(0.0, 0.0, 4.0, 4.0)
-    obstacles: tuple[ObstacleConfig, ...] = DEFAULT_OBSTACLES
-    goal_zones: tuple[GoalZoneConfig, ...] = DEFAULT_GOAL_ZONES
+    start_zone: Rect = setting(Rect(0.0, -3.7, 2.0, 2.0), "robots start at random poses in it, 0.05 m apart")
+    box_region: Rect = setting(Rect(0.0, 0.0, 4.0, 4.0), "boxes start at random positions in it")
+    obstacles: tuple[ObstacleConfig, ...] = setting(DEFAULT_OBSTACLES, "static cylinders")
+    goal_zones: tuple[GoalZoneConfig, ...] = setting(DEFAULT_GOAL_ZONES, "one per box, in its colour")
     box: BoxConfig = BoxConfig()
     robot: RobotConfig = RobotConfig()
     lidar: LidarConfig = LidarConfig()
@@ -256,9 +224,6 @@ class WorldConfig:
         return math.ceil(self.delivery_hold_s / self.ctrl_dt_s - 1e-9)
 
     def validate(self) -> None:
-        ROBOTS.check(self.n_robots, "n_robots")
-        Range(0.001, 10.0).check(self.ctrl_dt_s, "ctrl_dt_s")
-        require_positive(self.sim_dt_s, "sim_dt_s")  # at most ctrl_dt_s: the ratio below
         ratio = self.ctrl_dt_s / self.sim_dt_s
         require(
             abs(ratio - round(ratio)) < 1e-9 and 1 <= round(ratio) <= 10_000,
@@ -266,9 +231,6 @@ class WorldConfig:
             f"physics step {self.sim_dt_s} s must divide the control step ctrl_dt_s={self.ctrl_dt_s} s "
             "(at most 10000 physics steps per control step)",
         )
-        EPISODE_STEPS.check(self.episode_steps, "episode_steps")
-        require_non_negative(self.delivery_hold_s, "delivery_hold_s", MAX_WAIT_S)
-        require_positive(self.map_cell_m, "map_cell_m")
         half = self.arena.size_m / 2
         require(self.map_cell_m <= half, "map_cell_m", "must be smaller than the arena")
         cells = math.ceil(self.arena.size_m / self.map_cell_m)
@@ -309,12 +271,6 @@ class WorldConfig:
             raise ConfigError("world.episode_steps", f"{seconds:g} s is more than {MAX_EPISODE_STEPS} control steps "
                                                      f"of {self.ctrl_dt_s:g} s")
         return max(1, round(steps))
-
-
-def require_number_fields(obj: object, names: tuple[str, ...], rule: Range) -> None:
-    """Each named field of `obj` obeys `rule` (the error names the field)."""
-    for name in names:
-        rule.check(getattr(obj, name), name)
 
 
 def start_zone_capacity(zone: Rect, radius_m: float, clearance_m: float) -> int:

@@ -11,7 +11,7 @@ import functools
 import re
 from dataclasses import dataclass, field, replace
 
-from zenfleet.config.errors import PROBABILITY, WAIT_S, Range
+from zenfleet.config.errors import BURST_LENGTH, DELAY, PROBABILITY, WAIT_S, Range
 from zenfleet.topologies.ids import RobotIdError, parse_id, parse_ids
 
 LINK_ACTIONS = ("loss", "burst", "delay", "cut", "heal", "partition", "silence", "unsilence")
@@ -23,8 +23,6 @@ GRAMMAR: dict[str, tuple[str, int, int]] = {
     "heal": ("link?", 0, 0), "partition": ("groups", 0, 0), "silence": ("robot", 0, 0),
     "unsilence": ("robot", 0, 0), "kill": ("robot", 0, 0), "hang": ("robot", 0, 1), "revive": ("robot", 0, 0),
 }
-BURST_LENGTH = Range(1.0, 1e6, what="a burst length in messages")
-DELAY = Range(0.0, 10_000.0, what="a delay in ticks (lockstep) or ms (real time)")
 
 
 class FaultError(ValueError):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import re
+import shlex
 import sys
 from pathlib import Path
 
@@ -125,6 +126,10 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:  # not empty, or not writable
         print(f"{parser.prog}: {exc}", file=sys.stderr)
         return 2
+    if not args.json:  # even with --quiet: the folder to give `zenfleet fault` in a second terminal
+        folder = shlex.quote(str(record.path))
+        print(f"run folder: {folder}  (live faults from another terminal: zenfleet fault --run {folder} status)",
+              flush=True)
     if fresh_policy:
         _write_fresh_policy(cfg, Path(cfg.policy.path))
     tls = {"hosts": router_hosts(endpoint, args.tls_host), "certs": args.certs} if transport == "tls" else None

@@ -18,7 +18,7 @@ from zenfleet.fault_injection.outages import CONTINUE, KILL, RESPAWN, STOP
 from zenfleet.fault_injection.plan import dropped_robots
 from zenfleet.fleet.children import ChildFailed, Children, describe_exit, exit_status
 from zenfleet.run_record import METRICS, RunRecord
-from zenfleet.sim import print_summary
+from zenfleet.sim import next_steps, print_next_steps, print_summary
 from zenfleet.viz.session import ViewerUnavailable, VizPlan
 
 ROUTER_RESTART_LIMIT = 3  # per run: a router that keeps dying is a failed run
@@ -226,7 +226,7 @@ class FleetSupervisor:
 
     def _process_faults(self) -> None:
         """The process operations the world asks for on world/process: the robot faults it decided (scheduled
-        or from `zenfleet fault`, README Faults), carried out on the processes this launcher owns. Recorded as
+        or from `zenfleet fault`, docs/faults.md), carried out on the processes this launcher owns. Recorded as
         robot_kill_sent, robot_stop_sent, robot_continue_sent, robot_respawned, or robot_fault_refused where
         the process is not one it can do that to (an external robot, one it did not kill or stop)."""
         while self.operator is not None and (m := self.operator.get(0.0)) is not None:
@@ -330,3 +330,5 @@ class FleetSupervisor:
                                  "controller_ms_per_tick": None, "world_ms_per_tick": None})
         print(f"  fleet: {self.cfg.fleet.mode}, {self.cfg.world.n_robots} robot processes, startup "
               f"{self.progress.get('startup_s')} s, missed deadlines {metrics.get('missed_deadlines')}")
+        print_next_steps(next_steps(self.run_dir, self.record.manifest["argv"], n_robots=self.cfg.world.n_robots,
+                                    mode=self.cfg.fleet.mode, status=status))

@@ -33,7 +33,7 @@ DISCUSSION = "\n".join([
     "training noise.",
     "- **Emulated days.** Blocks are emulated days with small random changes of floor friction, motor force and "
     "LiDAR noise; the paper's days were real.",
-    "- **The world is an emulator**, not the paper's arena: physics, sensors and layout are ours (README).",
+    "- **The world is an emulator**, not the paper's arena: physics, sensors and layout are ours (docs/world.md).",
     "- Statistics are computed as the paper describes them; n/a means the data did not allow the test (too few "
     "levels or runs).",
 ])

@@ -18,7 +18,7 @@ from zenfleet.fault_injection.plan import robot_faults
 from zenfleet.run_record import _jsonable
 from zenfleet.world_server.presence import Presence
 
-KILL_TIMEOUT_S = 5.0  # SIGKILL to the token gone takes milliseconds (README, Faults): seconds mean it failed
+KILL_TIMEOUT_S = 5.0  # SIGKILL to the token gone takes milliseconds (docs/faults.md): seconds mean it failed
 
 
 class WorldFaults:
