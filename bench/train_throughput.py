@@ -22,6 +22,7 @@ import torch  # noqa: E402
 from zenfleet.cluster import RayCollectors, connect  # noqa: E402
 from zenfleet.config import load_config  # noqa: E402
 from zenfleet.policy.network import init_policy, n_parameters  # noqa: E402
+from zenfleet.training.imitation import clone, collect_demonstrations  # noqa: E402
 from zenfleet.training.ppo import (  # noqa: E402
     Batch,
     condition_seed,
@@ -34,9 +35,12 @@ from zenfleet.training.rollout import Collectors, worker_rng  # noqa: E402
 
 KEYS = ("machine", "torch", "n_envs", "n_robots", "env_steps_per_s_h128", "agent_steps_per_s_h128", "h128",
         "target_env_steps_per_s_h128", "hours_for_2e6_env_steps_h128", "update_cost", "workers", "cluster",
-        "workers_in_process_h128", "workers_on_cluster_h128", "cluster_speedup_over_local_trainer")
+        "workers_in_process_h128", "workers_on_cluster_h128", "cluster_speedup_over_local_trainer",
+        "bc_demo_samples_per_s", "bc_samples_per_s", "bc", "condition_wall_s_projected")
 # --quick: one small update (4 fleets x 10 steps, 2 epochs) and H = 32, 64 only, in seconds (bench/smoke.py).
-QUICK = {"updates": 1, "hidden_max": 64, "envs": 4, "rollout_steps": 10, "epochs": 2}
+QUICK = {"updates": 1, "hidden_max": 64, "envs": 4, "rollout_steps": 10, "epochs": 2, "bc_episodes": 2,
+         "bc_steps": 20}
+PPO_STEPS_PER_CONDITION = 200_000  # issue 16's budget per paper condition after cloning
 
 
 def training_rate(hidden: int, updates: int, *extra: str, on_cluster: bool = False) -> dict:
@@ -67,10 +71,28 @@ def training_rate(hidden: int, updates: int, *extra: str, on_cluster: bool = Fal
             "agent_steps_per_s": round(env_steps * cfg.world.n_robots / (collect_s + update_s), 1)}
 
 
+def cloning_rate(episodes: int, steps: int, *extra: str) -> dict:
+    """Behaviour cloning's two halves at H = 128: demonstrations of the baseline (robot steps per second of
+    train.n_envs fleets) and the cross-entropy fit (robot steps per second per epoch), then what the default
+    train.bc_episodes and train.bc_epochs take at those rates."""
+    cfg = load_config(None, ["policy.hidden=128", f"train.episode_steps={steps}", *extra])
+    torch.set_num_threads(cfg.train.threads)
+    demos = collect_demonstrations(cfg, episodes, np.random.default_rng(0))
+    policy = init_policy(128, 0)
+    t0 = time.perf_counter()
+    clone(policy, demos, load_config(None, ["train.bc_epochs=2"]), np.random.default_rng(1))
+    fit_rate = 2 * len(demos.actions) / (time.perf_counter() - t0)
+    full = load_config(None, extra).train
+    samples = full.bc_episodes * load_config(None).world.episode_steps * cfg.world.n_robots
+    return {"episodes": episodes, "episode_steps": steps, "samples": len(demos.actions),
+            "demo_samples_per_s": round(demos.samples_per_s, 1), "bc_samples_per_s": round(fit_rate, 1),
+            "default_bc_s": round(samples / demos.samples_per_s + full.bc_epochs * samples / fit_rate, 1)}
+
+
 def update_cost(hidden: int, minibatches: int) -> dict:
     """Time of PPO minibatches (25 fleet steps x 10 robots, policy + 910-512-512-1 critic, Adam) at width H,
     and of a whole update (10 epochs over a 16 x 50 rollout) extrapolated from them."""
-    cfg = load_config(None, ["train.epochs=1"]).train
+    cfg = load_config(None, ["train.epochs=1", "train.target_kl=0"]).train  # compute cost: every minibatch
     torch.set_num_threads(cfg.threads)
     n, per_mb = 10, cfg.minibatch // 10
     m = per_mb * minibatches
@@ -101,6 +123,8 @@ def main() -> int:
     parser.add_argument("--epochs", type=int, help="epochs per update in the rate (default: train.epochs)")
     parser.add_argument("--workers", type=int, default=2, help="rollout workers for the cluster comparison")
     parser.add_argument("--cluster", default="local", help="Ray address for the workers (default: local)")
+    parser.add_argument("--bc-episodes", type=int, default=4, help="baseline episodes timed for cloning")
+    parser.add_argument("--bc-steps", type=int, default=1500, help="their length in control steps")
     parser.add_argument("--quick", action="store_true", help="one small update: the same keys in seconds")
     args = parser.parse_args()
     if args.quick:  # defaults only: explicit flags still win
@@ -130,6 +154,12 @@ def main() -> int:
         result["workers_on_cluster_h128"] = training_rate(128, args.updates, *workers, on_cluster=True)
     result["cluster_speedup_over_local_trainer"] = round(
         result["workers_on_cluster_h128"]["env_steps_per_s"] / rate["env_steps_per_s"], 3)
+    bc = cloning_rate(args.bc_episodes, args.bc_steps, *extra)
+    result["bc"] = bc
+    result["bc_demo_samples_per_s"], result["bc_samples_per_s"] = bc["demo_samples_per_s"], bc["bc_samples_per_s"]
+    # one paper condition end to end, from the measured rates: cloning at its defaults, then PPO's budget
+    # (evaluations not included: 3 full episodes at 0, every 100 000 steps and at the end)
+    result["condition_wall_s_projected"] = round(bc["default_bc_s"] + PPO_STEPS_PER_CONDITION / rate["env_steps_per_s"])
     print(json.dumps(result, indent=2))
     return 0
 

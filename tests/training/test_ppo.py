@@ -80,14 +80,23 @@ def test_value_loss_is_half_the_mean_squared_error():
 
 def test_learning_rate_warms_up_linearly_then_follows_a_cosine_to_zero():
     n = 100
-    f = [lr_factor(u, n, 0.1) for u in range(n)]
+    f = [lr_factor(u + 1, n, 0.1) for u in range(n)]  # at the end of each update
     np.testing.assert_allclose(f[:10], np.arange(1, 11) / 10)
-    assert f[10] == pytest.approx(1.0)
-    assert f[55] == pytest.approx(0.5 * (1 + math.cos(math.pi * 45 / 90)))
-    assert f[-1] == pytest.approx(0.5 * (1 + math.cos(math.pi * 89 / 90)))
-    assert all(a >= b for a, b in zip(f[10:], f[11:], strict=False))
-    assert max(lr_factor(u, 4, 0.1) for u in range(4)) <= 1.0  # a warm-up shorter than one update
-    assert lr_factor(0, 10, 0.0) == pytest.approx(1.0)
+    assert f[10] == pytest.approx(0.5 * (1 + math.cos(math.pi * 1 / 90)))
+    assert f[54] == pytest.approx(0.5 * (1 + math.cos(math.pi * 45 / 90)))
+    assert f[-1] == pytest.approx(0.0, abs=1e-12)
+    assert all(a >= b for a, b in zip(f[9:], f[10:], strict=False))
+    assert lr_factor(0.5, 100, 0.1) == pytest.approx(0.05)  # within an update, minibatch by minibatch
+    assert lr_factor(0, 10, 0.0) == pytest.approx(1.0)  # no warm-up
+
+
+@pytest.mark.parametrize("n_updates", [1, 3, 5, 9])
+def test_the_warm_up_lasts_at_least_one_whole_update_at_any_budget(n_updates):
+    """10 % of 5 updates is half an update: the first update still starts small and reaches the full rate only
+    at its end (H = 4096's first update, at the full rate from its first step, diverged)."""
+    within_first = [lr_factor(k / 320, n_updates, 0.1) for k in range(1, 321)]
+    assert within_first[0] == pytest.approx(1 / 320) and within_first[-1] == pytest.approx(1.0)
+    assert all(a < b for a, b in zip(within_first, within_first[1:], strict=False))
 
 
 def test_condition_seeds_derive_from_the_master_seed_and_differ_by_condition():
@@ -104,7 +113,7 @@ def test_the_critic_takes_the_910_dim_state_for_ten_robots():
 
 
 def test_an_update_moves_the_policy_towards_advantaged_actions():
-    cfg = load_config(None, ["train.epochs=4", "train.minibatch=40"]).train
+    cfg = load_config(None, ["train.epochs=4", "train.minibatch=40", "train.target_kl=0"]).train
     rng = np.random.default_rng(0)
     m, n = 64, 4
     obs = rng.normal(size=(m, n, 81)).astype(np.float32)
@@ -147,3 +156,43 @@ def test_flushing_subnormal_adam_moments_zeroes_only_them_and_leaves_the_paramet
         w.grad = torch.full((5,), 1e-3)
         opt.step()
     assert torch.equal(flushed, kept)
+
+
+def _random_batch(m: int = 64, n: int = 4, seed: int = 0) -> tuple:
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(m, n, 81)).astype(np.float32)
+    actions = rng.integers(0, 5, size=(m, n))
+    policy, critic = init_policy(32, 0), init_critic(state_dim(n, 81), 64, 1)
+    with torch.no_grad():
+        logp = torch.log_softmax(policy(torch.from_numpy(obs)), -1).gather(-1, torch.from_numpy(actions)[..., None])
+    batch = Batch(obs, actions, logp[..., 0].numpy(), np.ones((m, n), bool),
+                  rng.normal(size=(m, state_dim(n, 81))).astype(np.float32), rng.normal(size=m).astype(np.float32),
+                  rng.normal(size=m).astype(np.float32))
+    return policy, critic, batch
+
+
+def test_the_kl_guard_stops_an_update_whose_policy_moved_too_far():
+    """At a rate far too high the policy leaves the rollout's behind within an epoch: the guard stops the
+    update at the first minibatch past target_kl, before its step, and says so; without it all run."""
+    for target, stops in ((0.02, True), (0.0, False)):
+        cfg = load_config(None, ["train.epochs=10", "train.minibatch=40", "train.policy_lr=0.05",
+                                 f"train.target_kl={target}"]).train
+        policy, critic, batch = _random_batch()
+        opt = make_optimizer(policy, critic, cfg)
+        stats = update(policy, critic, opt, batch, cfg, np.random.default_rng(1))
+        planned = 10 * math.ceil(64 / (40 // 4))
+        if stops:
+            assert 1 <= stats["minibatches"] < planned and stats["kl_stop"] > 0.02
+            assert stats["epochs_done"] == pytest.approx(stats["minibatches"] / (planned / 10), abs=1e-3)
+        else:
+            assert stats["minibatches"] == planned and stats["kl_stop"] == "" and stats["epochs_done"] == 10
+
+
+def test_the_policy_rate_is_set_before_every_minibatch():
+    cfg = load_config(None, ["train.epochs=2", "train.minibatch=40", "train.target_kl=0"]).train
+    policy, critic, batch = _random_batch()
+    opt = make_optimizer(policy, critic, cfg)
+    seen = []
+    stats = update(policy, critic, opt, batch, cfg, np.random.default_rng(1), lambda f: seen.append(f) or 1e-4 * f)
+    assert seen == pytest.approx([(k + 1) / stats["minibatches"] for k in range(stats["minibatches"])])
+    assert stats["policy_lr"] == pytest.approx(1e-4)

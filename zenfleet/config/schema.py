@@ -243,7 +243,22 @@ class TrainConfig:
     policy_lr: float = setting(3e-4, "Adam: linear warm-up over warmup_frac of the updates, then cosine to 0",
                                rule=RATE)
     value_lr: float = setting(1e-3, "Adam, constant", rule=RATE)
-    warmup_frac: float = setting(0.1, "share of the updates that warm the policy rate up", rule=UNIT_INTERVAL)
+    warmup_frac: float = setting(0.1, "share of the updates over which the policy rate rises linearly, minibatch "
+                                      "by minibatch; at least one whole update (0: no warm-up)", rule=UNIT_INTERVAL)
+    init: Literal["fresh", "bc"] = setting(
+        "fresh", "what PPO starts from: fresh weights of the condition seed, or `bc`, a clone of the scripted "
+                 "baseline's demonstrations on this topology (behaviour cloning; policy.path must be empty)")
+    bc_episodes: int = setting(16, "bc: demonstration episodes of the baseline (of train.episode_steps)",
+                               rule=Range(1, 100_000, integer=True), unit="episodes")
+    bc_epochs: int = setting(10, "bc: passes over the demonstrations", rule=Range(1, 10_000, integer=True))
+    bc_lr: float = setting(1e-3, "bc: Adam's rate for the cross-entropy fit", rule=RATE)
+    bc_minibatch: int = setting(1024, "bc: robot steps per minibatch", rule=Range(1, MAX_AGENT_SAMPLES, integer=True),
+                                unit="agent samples")
+    bc_holdout: int = setting(8, "bc: every bc_holdout-th demonstration episode is held out to measure the fit "
+                                 "(1: none)", rule=Range(1, 1000, integer=True), unit="episodes")
+    target_kl: float = setting(0.02, "KL guard: an update stops its epochs at the first minibatch whose "
+                                     "approximate KL from the rollout's policy passes this (0: never)",
+                               rule=Range(0.0, 100.0))
     adam_beta1: float = setting(0.9, "Adam: first-moment decay", rule=UNIT_INTERVAL)
     adam_beta2: float = setting(0.999, "Adam: second-moment decay", rule=UNIT_INTERVAL)
     adam_eps: float = setting(1e-8, "Adam: denominator epsilon", rule=RATE)
@@ -288,6 +303,8 @@ class Config:
         require(samples <= MAX_AGENT_SAMPLES, "train.rollout_steps",
                 f"train.n_envs x train.rollout_steps x world.n_robots = {samples} agent samples per update; at most "
                 f"{MAX_AGENT_SAMPLES:.0e}")
+        require(self.train.init != "bc" or not self.policy.path, "train.init",
+                "bc clones the baseline into fresh weights: it cannot start from policy.path")
         from zenfleet.fault_injection.plan import check_faults  # the fault grammar lives with the faults
 
         check_faults(self.faults, self.world.n_robots)

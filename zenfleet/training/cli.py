@@ -24,6 +24,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--hidden", type=int, help="policy width H (= --set policy.hidden=...)")
     parser.add_argument("--steps", type=int, help="env steps to train (= --set train.steps=...; default 2e6)")
     parser.add_argument("--envs", type=int, help="fleets stepped together (= --set train.n_envs=...)")
+    parser.add_argument("--init", choices=("fresh", "bc"), help="what PPO starts from: fresh weights or a clone of "
+                                                               "the scripted baseline (= --set train.init=...)")
     parser.add_argument("--workers", type=int, help="rollout workers sharing the fleets (= --set train.workers=...)")
     parser.add_argument("--cluster", metavar="ADDRESS", help=f"rollout workers as actors on a Ray cluster: "
                                                               f"{ADDRESS_HELP} (default: in this process)")
@@ -48,6 +50,8 @@ def resolve(args: argparse.Namespace) -> Config:
         shorthand.append(("--steps", f"train.steps={args.steps}"))
     if args.envs is not None:
         shorthand.append(("--envs", f"train.n_envs={args.envs}"))
+    if args.init is not None:
+        shorthand.append(("--init", f"train.init={json.dumps(args.init)}"))
     if args.workers is not None:
         shorthand.append(("--workers", f"train.workers={args.workers}"))
     if args.cluster is not None:
@@ -62,7 +66,7 @@ def resolve(args: argparse.Namespace) -> Config:
             shorthand.append(("--viz", f"viz.url={json.dumps(rest[0])}"))
     if args.resume:
         if (args.config or args.overrides or args.topology or args.hidden is not None or args.seed is not None
-                or args.workers is not None or args.envs is not None):
+                or args.workers is not None or args.envs is not None or args.init is not None):
             raise ConfigError("--resume", "--resume takes the run's own config; only --steps, --viz and --cluster "
                                           "may change")
         if not (Path(args.resume) / CONFIG).is_file():

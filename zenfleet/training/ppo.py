@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,13 +54,16 @@ def state_dim(n_robots: int, obs_dim: int) -> int:
     return n_robots * obs_dim + n_robots * n_robots
 
 
-def lr_factor(update: int, n_updates: int, warmup_frac: float) -> float:
-    """Linear warm-up over the first warmup_frac of the updates, then cosine to 0 (update counts from 0)."""
-    warmup = warmup_frac * n_updates
-    if update < warmup:
-        return min(1.0, (update + 1) / warmup)
+def lr_factor(done: float, n_updates: int, warmup_frac: float) -> float:
+    """The policy rate's factor once `done` updates are done (fractional within one: its minibatches so far):
+    a linear warm-up over warmup_frac of the updates, but at least one whole update whatever the budget, so
+    the first steps from fresh weights are small (a shorter warm-up let H = 4096's first update diverge),
+    then a cosine to 0. A warm-up of 0 starts at the full rate."""
+    warmup = max(warmup_frac * n_updates, 1.0) if warmup_frac > 0 else 0.0
+    if done < warmup:
+        return min(1.0, done / warmup)
     span = max(n_updates - warmup, 1e-9)
-    progress = min(max((update - warmup) / span, 0.0), 1.0)
+    progress = min(max((done - warmup) / span, 0.0), 1.0)
     return 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
@@ -139,12 +143,16 @@ def flush_subnormals(opt: torch.optim.Optimizer) -> None:
 
 
 def update(policy: nn.Module, critic: nn.Module, opt: torch.optim.Optimizer, batch: Batch, cfg: TrainConfig,
-           rng: np.random.Generator) -> dict:
+           rng: np.random.Generator, policy_lr: Callable[[float], float] | None = None) -> dict:
     """cfg.epochs passes over the batch in minibatches of cfg.minibatch agent samples (whole fleet steps:
     minibatch // N of them); loss = clipped surrogate - entropy_coef * entropy + value_coef * value loss,
-    gradients clipped to max_grad_norm. Returns the update's statistics."""
+    gradients clipped to max_grad_norm. `policy_lr(f)` sets the policy's rate before each minibatch, f the
+    share of the update's minibatches done once it is (so a warm-up rises within an update). The KL guard:
+    once a minibatch's approximate KL from the rollout's policy passes cfg.target_kl (> 0), the update stops
+    there, before that minibatch's step. Returns the update's statistics."""
     m, n = batch.mask.shape
     per_mb = max(1, cfg.minibatch // n)
+    planned = cfg.epochs * math.ceil(m / per_mb)
     adv = batch.advantages
     adv = (adv - adv.mean()) / (adv.std() + 1e-8)  # per-batch normalisation, as CleanRL
     t = {name: torch.as_tensor(getattr(batch, name)) for name in ("obs", "actions", "logp", "mask", "states",
@@ -153,8 +161,10 @@ def update(policy: nn.Module, critic: nn.Module, opt: torch.optim.Optimizer, bat
     t["adv"] = torch.as_tensor(adv, dtype=torch.float32)
     params = [*policy.parameters(), *critic.parameters()]
     stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clipfrac": 0.0}
-    count = 0
+    count, stopped_kl = 0, None
     for _ in range(cfg.epochs):
+        if stopped_kl is not None:
+            break
         flush_subnormals(opt)  # 0.2 ms; once an epoch, so none stays subnormal longer than an epoch
         order = torch.from_numpy(rng.permutation(m))
         for start in range(0, m, per_mb):
@@ -165,9 +175,14 @@ def update(policy: nn.Module, critic: nn.Module, opt: torch.optim.Optimizer, bat
             new_logp = logp_all.gather(-1, mb["actions"].unsqueeze(-1)).squeeze(-1)
             mask = mb["mask"]
             pg, info = policy_loss(new_logp, mb["logp"], mb["adv"].unsqueeze(-1), mask, cfg.clip)
+            if cfg.target_kl > 0 and info["approx_kl"] > cfg.target_kl:
+                stopped_kl = info["approx_kl"]
+                break
             entropy = (-(logp_all.exp() * logp_all).sum(-1) * mask).sum() / mask.sum().clamp(min=1.0)
             v = value_loss(critic(mb["states"]), mb["returns"])
             loss = pg - cfg.entropy_coef * entropy + cfg.value_coef * v
+            if policy_lr is not None:
+                opt.param_groups[0]["lr"] = policy_lr((count + 1) / planned)
             opt.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
@@ -184,4 +199,7 @@ def update(policy: nn.Module, critic: nn.Module, opt: torch.optim.Optimizer, bat
     var = float(np.var(batch.returns))
     out["explained_variance"] = 1.0 - float(np.var(batch.returns - values)) / var if var > 0 else float("nan")
     out["minibatches"] = count
+    out["epochs_done"] = round(count / (planned / cfg.epochs), 3)
+    out["kl_stop"] = "" if stopped_kl is None else round(stopped_kl, 5)  # the KL that stopped it
+    out["policy_lr"] = opt.param_groups[0]["lr"]  # the last step's
     return out

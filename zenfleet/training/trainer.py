@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 import sys
@@ -14,21 +15,27 @@ import torch
 
 from zenfleet.config import config_to_dict
 from zenfleet.config.schema import Config
-from zenfleet.policy.checkpoint import PolicyMeta, save_checkpoint, torch_weights
+from zenfleet.policy.checkpoint import PolicyMeta, load_checkpoint, save_checkpoint, torch_weights
 from zenfleet.policy.network import PolicyNet, init_policy
 from zenfleet.policy.runtime import NumpyPolicy
 from zenfleet.robot_io.observation_spec import OBS_DIM
 from zenfleet.run_record import RunRecord
 from zenfleet.training.evaluate import SUMMARY, evaluate, summarise
+from zenfleet.training.imitation import action_shares, clone, collect_demonstrations
 from zenfleet.training.ppo import condition_seed, init_critic, lr_factor, make_optimizer, state_dim, update
 from zenfleet.training.rollout import Collectors, worker_rng
 
 POLICY = "policy.npz"  # the latest checkpoint: `zenfleet sim/run --policy RUN/policy.npz`
 STATE = "train_state.pt"  # everything resume needs
+BC_POLICY = "policy_bc.npz"  # train.init = "bc": the cloned policy PPO starts from
+BC_CSV = "bc.csv"
+BC_SUMMARY = "bc.json"
+BC_COLUMNS = ("epoch", "loss", "accuracy", "holdout_loss", "holdout_accuracy", "samples_per_s")
 TRAIN_CSV = "train.csv"
 EVAL_CSV = "eval.csv"
 TRAIN_COLUMNS = ("update", "env_steps", "agent_steps", "episodes", "wall_s", "env_steps_per_s", "collect_s",
                  "update_s", "policy_lr", "policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac",
+                 "epochs_done", "kl_stop",
                  "explained_variance", "reward_mean", "reward_transport", "reward_map", "reward_energy",
                  "live_agents", "episode_return", "episode_score")
 EVAL_COLUMNS = ("env_steps", "seed", "transport", "map_accuracy", "energy_j", "score", "messages_delivered")
@@ -74,8 +81,6 @@ class Trainer:
         """Fresh weights of the condition seed, or (fine-tuning) the checkpoint in policy.path."""
         if not self.cfg.policy.path:
             return init_policy(self.cfg.policy.hidden, self.seed)
-        from zenfleet.policy.checkpoint import load_checkpoint
-
         weights, meta = load_checkpoint(self.cfg.policy.path)
         net = PolicyNet(meta.hidden)
         net.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in weights.items()})
@@ -85,16 +90,16 @@ class Trainer:
 
     def train(self) -> dict:
         if self.update_idx == 0 and not self.curve:
-            self._evaluate()
+            if self.tc.init == "bc":
+                self._clone()
+            self._evaluate()  # env step 0: the policy PPO starts from (the clone, with init = "bc")
         while self.update_idx < self.n_updates:
-            factor = lr_factor(self.update_idx, self.n_updates, self.tc.warmup_frac)
-            self.opt.param_groups[0]["lr"] = self.tc.policy_lr * factor
             t0 = time.perf_counter()
             self.policy.eval()
             batch, info = self.collector.collect(self.tc.rollout_steps)
             t1 = time.perf_counter()
             self.policy.train()
-            stats = update(self.policy, self.critic, self.opt, batch, self.tc, self.rng)
+            stats = update(self.policy, self.critic, self.opt, batch, self.tc, self.rng, self._policy_lr)
             t2 = time.perf_counter()
             before = self.env_steps
             self.update_idx += 1
@@ -117,6 +122,43 @@ class Trainer:
                 "wall_s": round(self.wall_s, 2), "condition_seed": self.seed, "final_eval": self.curve[-1],
                 "policy": str(self.path / POLICY)}
 
+    def _clone(self) -> None:
+        """Behaviour cloning before PPO: the baseline's demonstrations on this topology, a cross-entropy fit,
+        saved as policy_bc.npz with bc.csv (per epoch) and bc.json (summary). A run stopped after it reloads
+        policy_bc.npz rather than cloning again (the same bits: its streams derive from the condition seed)."""
+        if (self.path / BC_POLICY).is_file():
+            weights, _ = load_checkpoint(self.path / BC_POLICY)
+            self.policy.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in weights.items()})
+            return
+        rng = np.random.default_rng([self.seed, 3])  # demonstration episodes, the baseline's draws, the order
+        demos = collect_demonstrations(self.cfg, self.tc.bc_episodes, rng)
+        t0 = time.perf_counter()
+        rows = clone(self.policy, demos, self.cfg, rng)
+        fit_s = time.perf_counter() - t0
+        (self.path / BC_CSV).unlink(missing_ok=True)
+        self._append(BC_CSV, BC_COLUMNS, rows)
+        summary = {"episodes": self.tc.bc_episodes, "samples": len(demos.actions),
+                   "baseline_boxes_mean": float(demos.boxes.mean()), "action_shares": action_shares(demos.actions),
+                   "collect_s": round(demos.collect_s, 2), "demo_samples_per_s": round(demos.samples_per_s, 1),
+                   "fit_s": round(fit_s, 2), "bc_samples_per_s": round(len(demos.actions) * self.tc.bc_epochs
+                                                                         / max(fit_s, 1e-9), 1),
+                   **{k: rows[-1][k] for k in ("loss", "accuracy", "holdout_accuracy")}}
+        self.wall_s += demos.collect_s + fit_s
+        _atomic(self.path / BC_SUMMARY, lambda p: Path(p).write_text(json.dumps(summary, indent=2) + "\n"))
+        meta = PolicyMeta(hidden=self.cfg.policy.hidden, topology=self.cfg.topology.name, training_seed=self.seed,
+                          extra={"env_steps": 0, "run_id": self.record.run_id, "bc": summary})
+        _atomic(self.path / BC_POLICY, lambda p: save_checkpoint(p, torch_weights(self.policy), meta))
+        self.record.event("behaviour_cloned", 0, **summary)
+        if self.show:
+            print(f"behaviour cloning: {summary['samples']:,} baseline robot steps ({summary['episodes']} episodes, "
+                  f"{summary['baseline_boxes_mean']:.2f} boxes each) in {summary['collect_s']:.0f} s, fitted in "
+                  f"{summary['fit_s']:.0f} s: accuracy {summary['accuracy']:.3f}, held out "
+                  f"{summary['holdout_accuracy']}", file=sys.stderr)
+
+    def _policy_lr(self, share: float) -> float:
+        """The policy's rate once `share` of this update's minibatches are done (ppo.lr_factor)."""
+        return self.tc.policy_lr * lr_factor(self.update_idx + share, self.n_updates, self.tc.warmup_frac)
+
     def _log_update(self, info: dict, stats: dict, collect_s: float, update_s: float) -> None:
         episodes = self.collector.episodes
         row = {"update": self.update_idx, "env_steps": self.env_steps,
@@ -124,7 +166,7 @@ class Trainer:
                "wall_s": round(self.wall_s, 3),
                "env_steps_per_s": round(self.steps_per_update / (collect_s + update_s), 2),
                "collect_s": round(collect_s, 4), "update_s": round(update_s, 4),
-               "policy_lr": self.opt.param_groups[0]["lr"], **stats, **info,
+               **stats, **info,
                "episode_return": np.mean([e["return"] for e in episodes]) if episodes else "",
                "episode_score": np.mean([e["score"] for e in episodes]) if episodes else ""}
         self._append(TRAIN_CSV, TRAIN_COLUMNS, [row])
@@ -174,7 +216,9 @@ class Trainer:
         return PolicyMeta(hidden=self.cfg.policy.hidden, topology=self.cfg.topology.name, training_seed=self.seed,
                           extra={"env_steps": self.env_steps, "updates": self.update_idx, "episodes": self.episodes,
                                  "run_id": self.record.run_id, "wall_s": round(self.wall_s, 1),
-                                 "config": config_to_dict(self.cfg), "curve": self.curve})
+                                 "config": config_to_dict(self.cfg), "curve": self.curve,
+                                 **({"bc": json.loads((self.path / BC_SUMMARY).read_text())}
+                                    if (self.path / BC_SUMMARY).is_file() else {})})
 
     def save(self) -> None:
         """policy.npz (a checkpoint robots load: weights, metadata, resolved config, evaluation curve), a copy
