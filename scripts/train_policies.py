@@ -1,10 +1,13 @@
 """Train and evaluate the shipped policies: H in {32, 128, 512} x {fc, ring, sw, mh}, into policies/.
 
-Each condition is one `zenfleet train` run (runs/policies/<topology>_h<H>/, resumable: a finished condition
-is skipped, an interrupted one resumed); its checkpoint and curves are copied to policies/. Then every
-checkpoint plays 5 seeds in the distributed fleet (the paper grid, `zenfleet grid configs/grids/paper.toml`),
-and policies/evaluation.json holds the numbers as they come out.
-Usage: python scripts/train_policies.py [--steps 32000] [--eval-every 16000] [--only mh_h128] [--skip-fleet]
+Each condition is one `zenfleet train --init bc` run (runs/policies/<topology>_h<H>/, resumable: a finished
+condition is skipped, an interrupted one resumed): the scripted baseline cloned, then PPO. Its checkpoint,
+its clone and the curves are copied to --out (policies/), and the twin plays seeds 2000-2004 (never trained
+on) with the clone, the trained policy, the scripted baseline and the random policy, into evaluation.json.
+Then every checkpoint plays those seeds in the distributed fleet (the paper grid, `zenfleet grid
+configs/grids/paper.toml`).
+Usage: python scripts/train_policies.py [--steps 200000] [--eval-every 100000] [--only mh_h128] [--skip-fleet]
+       [--init bc|fresh] [--out policies]
 
 `--scale` instead trains MH at every H of the scale sweep (configs/grids/scale.toml, 32-4096) with a reduced
 budget (default 8000 env steps, half that above H = 1024: a PPO update at H = 4096 takes ~2 min here) into
@@ -38,7 +41,8 @@ def zenfleet(*args: str, log=None) -> subprocess.CompletedProcess:
                           stdout=subprocess.PIPE, stderr=log or subprocess.PIPE)
 
 
-def train(name: str, topology: str, hidden: int, steps: int, eval_every: int, runs: Path, out: Path) -> dict:
+def train(name: str, topology: str, hidden: int, steps: int, eval_every: int, runs: Path, out: Path,
+          init: str = "fresh") -> dict:
     run = runs / name
     manifest = run / "manifest.json"
     status = json.loads(manifest.read_text())["status"] if manifest.is_file() else None
@@ -49,7 +53,7 @@ def train(name: str, topology: str, hidden: int, steps: int, eval_every: int, ru
         every = ["--set", f"train.eval_every_steps={eval_every}", "--set", f"train.checkpoint_every_steps={eval_every}"]
         args = (["train", "--resume", str(run), "--steps", str(steps)] if resume else
                 ["train", "--topology", topology, "--hidden", str(hidden), "--steps", str(steps), "--out", str(run),
-                 *every])
+                 "--init", init, *every])
         if status is not None and not (run / "train_state.pt").is_file():
             shutil.rmtree(run)  # died before its first checkpoint: start over
         run.parent.mkdir(parents=True, exist_ok=True)
@@ -60,9 +64,49 @@ def train(name: str, topology: str, hidden: int, steps: int, eval_every: int, ru
             raise SystemExit(f"{name}: zenfleet train failed (see {runs / f'{name}.log'})")
         print(f"{name}: trained in {time.time() - started:.0f} s", file=sys.stderr)
     for src, dst in (("policy.npz", f"{name}.npz"), ("train.csv", f"{name}.train.csv"),
-                     ("eval.csv", f"{name}.eval.csv")):
-        shutil.copyfile(run / src, out / dst)
-    return json.loads((run / "manifest.json").read_text())["summary"]
+                     ("eval.csv", f"{name}.eval.csv"), ("policy_bc.npz", f"{name}.bc.npz"),
+                     ("bc.csv", f"{name}.bc.csv")):
+        if (run / src).is_file():
+            shutil.copyfile(run / src, out / dst)
+    summary = json.loads((run / "manifest.json").read_text())["summary"]
+    if (run / "bc.json").is_file():
+        summary["bc"] = json.loads((run / "bc.json").read_text())
+    summary["wall_s_end_to_end"] = _wall_s(run)
+    return summary
+
+
+def _wall_s(run: Path) -> float | None:
+    """The training run's wall time from its manifest (start to finish, resumes included in between)."""
+    from datetime import datetime
+
+    m = json.loads((run / "manifest.json").read_text())
+    try:
+        return round((datetime.fromisoformat(m["finished_at"]) - datetime.fromisoformat(m["started_at"]))
+                     .total_seconds(), 1)
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def twin_eval(name: str, topology: str, out: Path, cache: dict) -> dict:
+    """Seeds 2000-2004 in the twin, 300 s each: the clone before PPO, the trained policy, and (once per
+    topology, in `cache`) the scripted baseline and the random policy on the same seeds."""
+    from zenfleet.config import load_config
+    from zenfleet.policy.runtime import NumpyPolicy
+    from zenfleet.training.evaluate import evaluate, summarise
+
+    def play(kind: str, path: Path | None = None) -> dict:
+        cfg = load_config(None, [f"topology.name={topology}", f"policy.kind={kind}"])
+        results = evaluate(cfg, NumpyPolicy.load(path) if path else None, FLEET_SEEDS, n_threads=2)
+        return {"mean": summarise(results), "transport": [r["transport"] for r in results],
+                "map_accuracy": [r["map_accuracy"] for r in results], "score": [r["score"] for r in results]}
+
+    for kind in ("baseline", "random"):
+        if kind not in cache.setdefault(topology, {}):
+            cache[topology][kind] = play(kind)
+    result = {"ppo": play("network", out / f"{name}.npz")}
+    if (out / f"{name}.bc.npz").is_file():
+        result["clone"] = play("network", out / f"{name}.bc.npz")
+    return result
 
 
 def run_grid(grid_file: Path, grid_dir: Path, *extra: str) -> str:
@@ -94,8 +138,11 @@ def fleet_eval(grid_dir: Path, mode: str = "fleet") -> dict[str, list[dict]]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--steps", type=int, help="env steps per condition (default 32000; 8000 with --scale)")
-    parser.add_argument("--eval-every", type=int, help="default 16000; with --scale only at the end")
+    parser.add_argument("--steps", type=int, help="env steps per condition (default 200000; 8000 with --scale)")
+    parser.add_argument("--eval-every", type=int, help="default 100000; with --scale only at the end")
+    parser.add_argument("--init", choices=("bc", "fresh"), default="bc", help="what PPO starts from (default: "
+                        "a clone of the scripted baseline)")
+    parser.add_argument("--out", default="policies", help="where checkpoints, curves and evaluation.json go")
     parser.add_argument("--scale", action="store_true", help="the scale sweep's MH checkpoints and grid instead")
     parser.add_argument("--only", nargs="*", help="conditions, e.g. mh_h128")
     parser.add_argument("--skip-fleet", action="store_true", help="no distributed-fleet evaluation")
@@ -105,22 +152,31 @@ def main() -> int:
     args = parser.parse_args()
     if args.scale:
         return scale(args.steps or 8000, REPO / args.runs / "scale", REPO / "policies" / "scale")
-    args.steps, args.eval_every = args.steps or 32000, args.eval_every or 16000
-    out, runs = REPO / "policies", REPO / args.runs
+    args.steps, args.eval_every = args.steps or 200_000, args.eval_every or 100_000
+    out, runs = REPO / args.out, REPO / args.runs
     out.mkdir(exist_ok=True)
     runs.mkdir(parents=True, exist_ok=True)
     summary_path = out / "evaluation.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {"conditions": {}}
     summary["budget"] = {"env_steps_per_condition": args.steps, "agent_steps_per_condition": args.steps * 10,
-                         "paper_env_steps": 2_000_000, "fleet_seeds": list(FLEET_SEEDS),
+                         "init": args.init, "paper_env_steps": 2_000_000, "fleet_seeds": list(FLEET_SEEDS),
                          "fleet_evaluation": "the paper grid: zenfleet grid configs/grids/paper.toml"}
     names = [f"{t}_h{h}" for h in HIDDEN for t in TOPOLOGIES]
     for name in args.only or names:
         topology, hidden = name.split("_h")
-        trained = train(name, topology, int(hidden), args.steps, args.eval_every, runs, out)
+        trained = train(name, topology, int(hidden), args.steps, args.eval_every, runs, out, args.init)
         entry = summary["conditions"].setdefault(name, {})
         entry.update({"topology": topology, "hidden": int(hidden), "training": trained})
+        if "twin_eval" not in entry or entry["twin_eval"].get("env_steps") != trained.get("env_steps"):
+            entry["twin_eval"] = {"env_steps": trained.get("env_steps"),
+                                  **twin_eval(name, topology, out, summary.setdefault("reference", {}))}
         summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+        ev = entry["twin_eval"]
+        ref = summary["reference"][topology]
+        print(f"{name}: boxes clone {ev.get('clone', {}).get('mean', {}).get('transport')}, ppo "
+              f"{ev['ppo']['mean']['transport']}, baseline {ref['baseline']['mean']['transport']}; map ppo "
+              f"{ev['ppo']['mean']['map_accuracy']:.1f}, random {ref['random']['mean']['map_accuracy']:.1f}",
+              file=sys.stderr)
     if not args.skip_fleet:
         name = "grid-paper" if args.grid_mode == "fleet" else "grid-paper-twin"
         fleet = fleet_eval(runs / name, args.grid_mode)

@@ -18,7 +18,8 @@ COMMENTS = {
     "[world.start_zone]": "Robots start at random non-overlapping poses in this 2 m x 2 m zone (yaw uniform).",
     "[world.box_region]": "Boxes start at random positions in the central 4 m x 4 m region, clear of obstacles.",
     "[world.box]": "One robot pushes a box at ~0.11 m/s, two at ~0.20 m/s (docs/world.md, Pushing).",
-    "[world.robot]": "TurtleBot3 Burger size; proportional velocity servos along the heading (docs/world.md, Robot model).",
+    "[world.robot]": "TurtleBot3 Burger size; proportional velocity servos along the heading (docs/world.md, "
+                     "Robot model).",
     "[world.odometry]": "Distance from the wheels; heading from the gyro (its bias is the heading drift).",
     "[[world.obstacles]]": "Four static cylinders, mirror-symmetric, clear of start zone, box region and goals.",
     "[[world.goal_zones]]": "One colour-matched goal zone per box, near the corners (visual only).",
@@ -27,7 +28,8 @@ COMMENTS = {
     "[mapping]": "Each robot's log-odds occupancy map, and what of it is worth sending.",
     "[policy]": "baseline | wander | random | network (path: a checkpoint; empty: fresh weights of `hidden`).",
     "[fleet]": "zenfleet run: lockstep (deterministic) or realtime (paced at rtf); timeouts of the protocol.",
-    "[faults]": "Receiver-side link faults, pre-run dropout; [[faults.links]] and [[faults.schedule]] (docs/faults.md).",
+    "[faults]": "Receiver-side link faults, pre-run dropout; [[faults.links]] and [[faults.schedule]] "
+                "(docs/faults.md).",
     "[viz]": "Rerun: none | save | spawn | connect (url) | serve; logging rates; PNG figures after the run.",
     "[train]": "zenfleet train: PPO with a centralised critic; the paper's hyperparameters (docs/training.md).",
     "[score]": "score = transport * w_trans + map_accuracy_pct * w_map - energy_j * w_energy (paper 4.8).",

@@ -89,6 +89,16 @@ def test_evaluation_equals_a_lone_twin_run_of_each_seed(tmp_path):
             assert got[key] == alone[key], key
 
 
+def test_evaluation_of_the_scripted_baseline_equals_its_lone_twin_runs():
+    """No checkpoint: the config's own controller, here the baseline, batched as `zenfleet sim` plays it."""
+    cfg = load_config(None, [*TINY, "world.episode_steps=60"])
+    batched = evaluate(cfg, None, [5, 6])
+    for seed, got in zip([5, 6], batched, strict=True):
+        alone = run_episode(load_config(None, [*TINY, "world.episode_steps=60", f"seed={seed}"]))
+        for key in ("transport", "map_accuracy", "energy_j", "score", "messages"):
+            assert got[key] == alone[key], key
+
+
 def test_dropout_during_training_masks_the_dropped_robots(tmp_path):
     result, run = _train(tmp_path, [*TINY, "train.steps=40", "train.dropout_max=0.75", "train.eval_every_steps=0"])
     live = [float(r["live_agents"]) for r in _rows(run / "train.csv")]
