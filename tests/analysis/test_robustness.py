@@ -12,6 +12,7 @@ from zenfleet.analysis.robustness import (
     collapse_points,
     normalise,
     score_with_weights,
+    submetric_orderings,
     weight_sensitivity,
     within_noise,
 )
@@ -63,3 +64,17 @@ def test_scores_under_other_weights_and_the_sensitivity_table():
     table = weight_sensitivity(df, weights=[1, 20])
     assert table.loc[1].tolist() == [0.0, 100.0]  # w = 1: a scores 45, b 89
     assert table.loc[20].tolist() == [100.0, 0.0]  # w = 20: a 140, b 89: the order flips
+
+
+def test_the_energy_weight_sensitivity_and_the_sub_metric_orderings():
+    df = pd.DataFrame({"topology": ["fc", "ring", "mh"], "transport": [3, 1, 3], "map_accuracy": [90.0, 92.0, 91.0],
+                       "energy_j": [1350.0, 300.0, 630.0]})
+    table = weight_sensitivity(df, weights=[0.0, 1.0], vary="w_energy")
+    assert table.index.name == "w_energy"
+    # w_energy = 0: transport x 10 + map: fc 120, ring 102, mh 121; = 1: energy decides, ring first
+    assert table.loc[0.0].idxmax() == "mh" and table.loc[0.0].idxmin() == "ring"
+    assert table.loc[1.0].idxmax() == "ring" and table.loc[1.0].idxmin() == "fc"
+    orders = submetric_orderings(df)
+    assert orders["transport"][2] == "ring" and set(orders["transport"][:2]) == {"fc", "mh"}
+    assert orders["map_accuracy"] == ["ring", "mh", "fc"]
+    assert orders["energy_j"] == ["ring", "mh", "fc"]  # less is better

@@ -37,6 +37,10 @@ def test_the_report_has_the_papers_figures_and_numbers(tmp_path, results_table):
     loss = numbers["sections"]["loss: robustness to packet loss (Fig. 4a)"]["collapse_points"]
     fc = next(r for r in loss if r["topology"] == "fc")
     assert 0.1 < fc["collapse_point"] < 0.3  # FC's baseline is lowest: it collapses first
+    weights = numbers["sections"]["paper: sensitivity to the transport weight"]
+    assert sorted(weights["energy_weight_sensitivity"], key=float) == [str(round(0.1 * k, 1)) for k in range(11)]
+    assert set(weights["submetric_orderings"]) == {"transport", "map_accuracy", "energy_j"}
+    assert "Ranking by each sub-metric alone" in md and "w_energy from 0 to 1" in md
     rows = {r["quantity"]: r for r in numbers["comparison"]}
     assert rows["ordering at H = 128"]["paper"] == "MH > SW > RING > FC"
     assert rows["highest specialisation"]["ours"] == "MH"

@@ -29,17 +29,32 @@ def score_with_weights(df: pd.DataFrame, w_trans: float, w_map: float = 1.0, w_e
     return w_trans * df["transport"] + w_map * df["map_accuracy"] - w_energy * df["energy_j"]
 
 
-def weight_sensitivity(df: pd.DataFrame, weights=range(1, 21), group: str = "topology") -> pd.DataFrame:
-    """Rows: w_trans; columns: groups; values: the group's mean normalised score under that weight (the
-    input of the paper's Friedman rank-stability test)."""
+# The weights a sensitivity holds fixed while it varies one: the paper's for transport and energy, and the
+# paper's test itself varies w_trans with w_map = w_energy = 1.
+BASE_WEIGHTS = {"w_trans": 10.0, "w_map": 1.0, "w_energy": 1.0}
+
+
+def weight_sensitivity(df: pd.DataFrame, weights=range(1, 21), group: str = "topology",
+                       vary: str = "w_trans") -> pd.DataFrame:
+    """Rows: the values of the weight `vary` (w_trans or w_energy), the others at BASE_WEIGHTS; columns:
+    groups; values: the group's mean normalised score under those weights (the input of the paper's Friedman
+    rank-stability test)."""
     rows = {}
     for w in weights:
-        scores = score_with_weights(df, w)
+        scores = score_with_weights(df, **{**BASE_WEIGHTS, vary: w})
         norm = Normalisation.fit(scores)
         rows[w] = pd.Series(norm.apply(scores), index=df.index).groupby(df[group]).mean()
     table = pd.DataFrame(rows).T
-    table.index.name = "w_trans"
+    table.index.name = vary
     return table
+
+
+def submetric_orderings(df: pd.DataFrame, group: str = "topology") -> dict[str, list[str]]:
+    """Groups ordered best first by each sub-metric's mean alone: more boxes, more map, less energy."""
+    means = df.groupby(group)[["transport", "map_accuracy", "energy_j"]].mean()
+    return {"transport": means["transport"].sort_values(ascending=False, kind="stable").index.tolist(),
+            "map_accuracy": means["map_accuracy"].sort_values(ascending=False, kind="stable").index.tolist(),
+            "energy_j": means["energy_j"].sort_values(kind="stable").index.tolist()}
 
 
 def collapse_point(levels, performance, baseline: float | None = None, fraction: float = 0.5) -> float:

@@ -10,7 +10,13 @@ import numpy as np
 import pandas as pd
 
 from zenfleet.analysis import stats
-from zenfleet.analysis.robustness import collapse_points, normalise, weight_sensitivity, within_noise
+from zenfleet.analysis.robustness import (
+    collapse_points,
+    normalise,
+    submetric_orderings,
+    weight_sensitivity,
+    within_noise,
+)
 from zenfleet.report.paper import ORDERING, PAPER, TOPOLOGY_H128
 from zenfleet.viz import paper_figures as figs
 
@@ -200,6 +206,9 @@ def _behaviour(name: str, df: pd.DataFrame, figures: Path) -> Section:
     return s
 
 
+ENERGY_WEIGHTS = tuple(round(0.1 * k, 1) for k in range(11))  # w_energy from 0 (energy ignored) to 1 (the paper's)
+
+
 def _weights(name: str, df: pd.DataFrame) -> Section:
     s = Section(f"{name}: sensitivity to the transport weight")
     table_w = weight_sensitivity(df)
@@ -214,12 +223,39 @@ def _weights(name: str, df: pd.DataFrame) -> Section:
               f"{'yes' if fr.identical_ordering else 'no'}.", "")
         s.comparison.append(("ordering stable over w_trans 1-20 (Friedman p)", f"yes ({PAPER['friedman_p']})",
                              f"{'yes' if fr.identical_ordering else 'no'} ({fmt_p(fr.p)})"))
+    table_e = weight_sensitivity(df, ENERGY_WEIGHTS, vary="w_energy")
+    s.numbers["energy_weight_sensitivity"] = {str(k): {str(c): float(v) for c, v in row.items()}
+                                              for k, row in table_e.iterrows()}
+    orders = [tuple(row.sort_values(ascending=False, kind="stable").index) for _, row in table_e.iterrows()]
+    s.add(f"w_energy from 0 to 1 in steps of 0.1 (w_trans 10, w_map 1), normalised within each weight: ordering "
+          f"at w_energy = 0 (transport and map only) {' > '.join(t.upper() for t in orders[0])}, at 1 (the "
+          f"paper's) {' > '.join(t.upper() for t in orders[-1])}; the ordering changes at "
+          f"{sum(a != b for a, b in zip(orders, orders[1:], strict=False))} of the 10 steps.", "")
+    if table_e.shape[1] >= 3:
+        fr_e = stats.friedman_rank_stability(table_e)
+        s.numbers["energy_friedman"] = fr_e.to_dict()
+        s.add(f"Friedman over the w_energy weights: chi2 = {fmt(fr_e.statistic)}, p {p_is(fr_e.p)}, Kendall's W = "
+              f"{fmt(fr_e.kendall_w)}.", "")
     means = df.groupby("topology")[["transport", "map_accuracy", "energy_j"]].mean()
     s.add("Sub-metrics, unweighted (mean over runs):", "")
     s.add(*table(["topology", "boxes", "map accuracy %", "energy J"],
                  [[t.upper(), f"{means.loc[t, 'transport']:.2f}", f"{means.loc[t, 'map_accuracy']:.1f}",
                    f"{means.loc[t, 'energy_j']:.0f}"] for t in figs._topologies(df)]))
+    orderings = submetric_orderings(df)
+    s.numbers["submetric_orderings"] = orderings
+    s.add("Ranking by each sub-metric alone (= where the means are equal): " + "; ".join(
+        f"{label} {_ranked(orderings[key], means[key])}" for key, label in
+        (("transport", "transport"), ("map_accuracy", "map accuracy"), ("energy_j", "energy (less first)"))) + ".",
+        "")
     return s
+
+
+def _ranked(order: list[str], means: pd.Series) -> str:
+    """"MH > SW = RING > FC": the groups in order, ties (equal means to 1e-9) joined by =."""
+    out = order[0].upper()
+    for prev, cur in zip(order, order[1:], strict=False):
+        out += (" = " if math.isclose(means[prev], means[cur], rel_tol=0, abs_tol=1e-9) else " > ") + cur.upper()
+    return out
 
 
 # --- scale sweep (Fig. 2d) and robustness (Fig. 4a-c) ---------------------------------------------------------
