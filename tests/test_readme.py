@@ -44,13 +44,19 @@ def sections(text: str) -> dict[str, str]:
 
 
 def commands(text: str) -> list[list[str]]:
-    """Every `zenfleet ...` line of the fenced code blocks in `text`, as argv (shell comments dropped)."""
-    out, fenced = [], False
+    """Every `zenfleet ...` command of the fenced code blocks in `text` (a line, and those its trailing
+    backslashes continue it onto), as argv (shell comments dropped)."""
+    out, fenced, pending = [], False, ""
     for line in text.splitlines():
         if line.startswith("```"):
             fenced = not fenced
-        elif fenced and line.startswith("zenfleet "):
-            out.append(shlex.split(line, comments=True))
+        elif fenced and (pending or line.startswith("zenfleet ")):
+            pending += line
+            if pending.endswith("\\"):
+                pending = pending[:-1] + " "
+                continue
+            out.append(shlex.split(pending, comments=True))
+            pending = ""
     return out
 
 
