@@ -111,3 +111,19 @@ def test_a_fleet_that_delivers_every_box_ends_its_demonstration_there():
     assert demos.boxes.tolist() == [1, 1, 1]
     per_episode = np.bincount(demos.episode, minlength=3)
     assert np.all(per_episode < 40 * 4) and np.all(per_episode > 0)  # stopped at delivery, not at 40 steps
+
+
+def test_ppo_keeps_the_demonstrations_in_its_loss_with_bc_coef(tmp_path):
+    cfg = load_config(None, [*TINY, "train.steps=80", "train.bc_coef=1.0", "train.bc_coef_decay=0.5"])
+    record = RunRecord("train", cfg, ["train"], path=tmp_path / "dapg")
+    with record:
+        Trainer(cfg, record, progress=False).train()
+    with open(record.path / "train.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2 and all(float(r["bc_loss"]) > 0 for r in rows)
+    plain = load_config(None, [*TINY, "train.steps=40"])
+    record = RunRecord("train", plain, ["train"], path=tmp_path / "plain")
+    with record:
+        Trainer(plain, record, progress=False).train()
+    with open(record.path / "train.csv", newline="") as fh:
+        assert float(next(csv.DictReader(fh))["bc_loss"]) == 0.0

@@ -196,3 +196,19 @@ def test_the_policy_rate_is_set_before_every_minibatch():
     stats = update(policy, critic, opt, batch, cfg, np.random.default_rng(1), lambda f: seen.append(f) or 1e-4 * f)
     assert seen == pytest.approx([(k + 1) / stats["minibatches"] for k in range(stats["minibatches"])])
     assert stats["policy_lr"] == pytest.approx(1e-4)
+
+
+def test_the_demonstration_term_pulls_the_policy_towards_the_demonstrated_actions():
+    cfg = load_config(None, ["train.epochs=2", "train.minibatch=40", "train.target_kl=0"]).train
+    policy, critic, batch = _random_batch()
+    demo_obs = torch.from_numpy(np.random.default_rng(3).normal(size=(200, 81)).astype(np.float32))
+    demo_actions = torch.full((200,), 2, dtype=torch.int64)
+    before = torch.softmax(policy(demo_obs), -1)[:, 2].mean().item()
+    stats = update(policy, critic, make_optimizer(policy, critic, cfg), batch, cfg, np.random.default_rng(1),
+                   anchor=(demo_obs, demo_actions, 5.0))
+    after = torch.softmax(policy(demo_obs), -1)[:, 2].mean().item()
+    assert after > before + 0.05 and stats["bc_loss"] > 0
+    policy, critic, batch = _random_batch()
+    stats = update(policy, critic, make_optimizer(policy, critic, cfg), batch, cfg, np.random.default_rng(1),
+                   anchor=(demo_obs, demo_actions, 0.0))
+    assert stats["bc_loss"] == 0.0

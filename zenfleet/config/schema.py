@@ -256,6 +256,11 @@ class TrainConfig:
                                 unit="agent samples")
     bc_holdout: int = setting(8, "bc: every bc_holdout-th demonstration episode is held out to measure the fit "
                                  "(1: none)", rule=Range(1, 1000, integer=True), unit="episodes")
+    bc_coef: float = setting(0.0, "bc: weight of the demonstrations' cross-entropy in every PPO minibatch's loss, "
+                                  "keeping the clone's skill while PPO moves it (DAPG's term; 0: none)",
+                             rule=Range(0.0, 1000.0))
+    bc_coef_decay: float = setting(1.0, "bc: bc_coef is multiplied by this after every update (1: constant)",
+                                   rule=Range(0.0, 1.0, lo_open=True))
     target_kl: float = setting(0.02, "KL guard: an update stops its epochs at the first minibatch whose "
                                      "approximate KL from the rollout's policy passes this (0: never)",
                                rule=Range(0.0, 100.0))

@@ -143,13 +143,16 @@ def flush_subnormals(opt: torch.optim.Optimizer) -> None:
 
 
 def update(policy: nn.Module, critic: nn.Module, opt: torch.optim.Optimizer, batch: Batch, cfg: TrainConfig,
-           rng: np.random.Generator, policy_lr: Callable[[float], float] | None = None) -> dict:
+           rng: np.random.Generator, policy_lr: Callable[[float], float] | None = None,
+           anchor: tuple[torch.Tensor, torch.Tensor, float] | None = None) -> dict:
     """cfg.epochs passes over the batch in minibatches of cfg.minibatch agent samples (whole fleet steps:
     minibatch // N of them); loss = clipped surrogate - entropy_coef * entropy + value_coef * value loss,
     gradients clipped to max_grad_norm. `policy_lr(f)` sets the policy's rate before each minibatch, f the
     share of the update's minibatches done once it is (so a warm-up rises within an update). The KL guard:
     once a minibatch's approximate KL from the rollout's policy passes cfg.target_kl (> 0), the update stops
-    there, before that minibatch's step. Returns the update's statistics."""
+    there, before that minibatch's step. `anchor` = (observations, actions, weight): demonstrations whose
+    cross-entropy, on as many samples as the minibatch holds, joins each minibatch's loss at that weight (the
+    demonstration term of DAPG, Rajeswaran et al. 2018). Returns the update's statistics."""
     m, n = batch.mask.shape
     per_mb = max(1, cfg.minibatch // n)
     planned = cfg.epochs * math.ceil(m / per_mb)
@@ -160,7 +163,8 @@ def update(policy: nn.Module, critic: nn.Module, opt: torch.optim.Optimizer, bat
     t["mask"] = t["mask"].float()
     t["adv"] = torch.as_tensor(adv, dtype=torch.float32)
     params = [*policy.parameters(), *critic.parameters()]
-    stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clipfrac": 0.0}
+    stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clipfrac": 0.0,
+             "bc_loss": 0.0}
     count, stopped_kl = 0, None
     for _ in range(cfg.epochs):
         if stopped_kl is not None:
@@ -181,6 +185,12 @@ def update(policy: nn.Module, critic: nn.Module, opt: torch.optim.Optimizer, bat
             entropy = (-(logp_all.exp() * logp_all).sum(-1) * mask).sum() / mask.sum().clamp(min=1.0)
             v = value_loss(critic(mb["states"]), mb["returns"])
             loss = pg - cfg.entropy_coef * entropy + cfg.value_coef * v
+            if anchor is not None and anchor[2] > 0:
+                pick = torch.from_numpy(rng.integers(0, len(anchor[1]), size=per_mb * n))
+                bc = nn.functional.cross_entropy(policy(anchor[0].index_select(0, pick)),
+                                                 anchor[1].index_select(0, pick))
+                loss = loss + anchor[2] * bc
+                stats["bc_loss"] += bc.item()
             if policy_lr is not None:
                 opt.param_groups[0]["lr"] = policy_lr((count + 1) / planned)
             opt.zero_grad()

@@ -35,7 +35,7 @@ TRAIN_CSV = "train.csv"
 EVAL_CSV = "eval.csv"
 TRAIN_COLUMNS = ("update", "env_steps", "agent_steps", "episodes", "wall_s", "env_steps_per_s", "collect_s",
                  "update_s", "policy_lr", "policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac",
-                 "epochs_done", "kl_stop",
+                 "epochs_done", "kl_stop", "bc_loss",
                  "explained_variance", "reward_mean", "reward_transport", "reward_map", "reward_energy",
                  "live_agents", "episode_return", "episode_score")
 EVAL_COLUMNS = ("env_steps", "seed", "transport", "map_accuracy", "energy_j", "score", "messages_delivered")
@@ -67,6 +67,7 @@ class Trainer:
         # training episodes and action sampling: a stream per rollout worker
         self.env_rngs = [worker_rng(self.seed, k) for k in range(self.tc.workers)]
         self.curve: list[dict] = []  # evaluation summaries
+        self.demos = None  # train.init = "bc": the baseline's demonstrations, once collected
         self.path = Path(record.path)
         if (self.path / STATE).is_file():
             self._load_state()
@@ -99,7 +100,8 @@ class Trainer:
             batch, info = self.collector.collect(self.tc.rollout_steps)
             t1 = time.perf_counter()
             self.policy.train()
-            stats = update(self.policy, self.critic, self.opt, batch, self.tc, self.rng, self._policy_lr)
+            stats = update(self.policy, self.critic, self.opt, batch, self.tc, self.rng, self._policy_lr,
+                           self._anchor())
             t2 = time.perf_counter()
             before = self.env_steps
             self.update_idx += 1
@@ -131,7 +133,7 @@ class Trainer:
             self.policy.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in weights.items()})
             return
         rng = np.random.default_rng([self.seed, 3])  # demonstration episodes, the baseline's draws, the order
-        demos = collect_demonstrations(self.cfg, self.tc.bc_episodes, rng)
+        demos = self.demos = collect_demonstrations(self.cfg, self.tc.bc_episodes, rng)
         t0 = time.perf_counter()
         rows = clone(self.policy, demos, self.cfg, rng)
         fit_s = time.perf_counter() - t0
@@ -154,6 +156,20 @@ class Trainer:
                   f"{summary['baseline_boxes_mean']:.2f} boxes each) in {summary['collect_s']:.0f} s, fitted in "
                   f"{summary['fit_s']:.0f} s: accuracy {summary['accuracy']:.3f}, held out "
                   f"{summary['holdout_accuracy']}", file=sys.stderr)
+
+    def _demonstrations(self):
+        """The baseline's demonstrations of this condition (regenerated after a resume: the same seeds)."""
+        if self.demos is None:
+            self.demos = collect_demonstrations(self.cfg, self.tc.bc_episodes, np.random.default_rng([self.seed, 3]))
+        return self.demos
+
+    def _anchor(self) -> tuple | None:
+        """The demonstration term of this update's loss (train.bc_coef, decayed per update), if any."""
+        if self.tc.init != "bc" or self.tc.bc_coef <= 0:
+            return None
+        demos = self._demonstrations()
+        return (torch.from_numpy(demos.obs), torch.from_numpy(demos.actions),
+                self.tc.bc_coef * self.tc.bc_coef_decay ** self.update_idx)
 
     def _policy_lr(self, share: float) -> float:
         """The policy's rate once `share` of this update's minibatches are done (ppo.lr_factor)."""
