@@ -36,6 +36,9 @@ In the tables, *allowed* is the range every value is checked against; rules betw
 """
 
 
+_DEFAULTS = config_to_dict(Config())  # the default configuration as plain data, read by every row
+
+
 def reference_markdown() -> str:
     """The whole reference page."""
     parts = [INTRO]
@@ -109,7 +112,7 @@ def _default(key: str, f: dataclasses.Field, hint: typing.Any) -> str:
             return "required"
         value = config_to_dict(f.default if f.default is not dataclasses.MISSING else f.default_factory())
     else:
-        value = config_to_dict(Config())
+        value = _DEFAULTS
         for part in key.split("."):
             value = value[part]
     if _table_of(hint) is not None:
@@ -133,7 +136,7 @@ def _array_defaults(path: str) -> str:
     """The TOML of an array of tables' default entries (world.obstacles, world.goal_zones), if any."""
     if not path.endswith("[]"):
         return ""
-    node: typing.Any = config_to_dict(Config())
+    node: typing.Any = _DEFAULTS
     keys = path[:-2].split(".")
     for k in keys:
         node = node[k]

@@ -81,8 +81,7 @@ def clone(policy: nn.Module, demos: Demonstrations, cfg: Config, rng: np.random.
     minibatches of train.bc_minibatch robot steps). Every train.bc_holdout-th episode is held out: its
     accuracy says whether the clone generalises or memorises. Returns one row of statistics per epoch."""
     tc = cfg.train
-    held = demos.episode % tc.bc_holdout == tc.bc_holdout - 1 if tc.bc_holdout > 1 else np.zeros(len(demos.actions),
-                                                                                                 bool)
+    held = (demos.episode % tc.bc_holdout == tc.bc_holdout - 1) & (tc.bc_holdout > 1)
     x, y = torch.from_numpy(demos.obs[~held]), torch.from_numpy(demos.actions[~held])
     xh, yh = torch.from_numpy(demos.obs[held]), torch.from_numpy(demos.actions[held])
     opt = torch.optim.Adam(policy.parameters(), lr=tc.bc_lr)
@@ -103,8 +102,9 @@ def clone(policy: nn.Module, demos: Demonstrations, cfg: Config, rng: np.random.
             loss_sum += loss.item() * len(idx)
             correct += float((logits.argmax(-1) == target).sum())
         fit_s = time.perf_counter() - t0
+        holdout_loss, holdout_accuracy = _held_out(policy, xh, yh)
         rows.append({"epoch": epoch + 1, "loss": loss_sum / len(y), "accuracy": correct / len(y),
-                     "holdout_loss": _loss(policy, xh, yh), "holdout_accuracy": _accuracy(policy, xh, yh),
+                     "holdout_loss": holdout_loss, "holdout_accuracy": holdout_accuracy,
                      "samples_per_s": round(len(y) / max(fit_s, 1e-9), 1)})
     policy.eval()
     return rows
@@ -115,15 +115,10 @@ def action_shares(actions: np.ndarray) -> list[float]:
     return (np.bincount(actions, minlength=5) / max(len(actions), 1)).round(4).tolist()
 
 
-def _loss(policy: nn.Module, x: torch.Tensor, y: torch.Tensor) -> float | str:
+def _held_out(policy: nn.Module, x: torch.Tensor, y: torch.Tensor) -> tuple[float | str, float | str]:
+    """Loss and accuracy on the held-out samples, from one forward pass ("" when none are held out)."""
     if not len(y):
-        return ""
+        return "", ""
     with torch.no_grad():
-        return float(nn.functional.cross_entropy(policy(x), y))
-
-
-def _accuracy(policy: nn.Module, x: torch.Tensor, y: torch.Tensor) -> float | str:
-    if not len(y):
-        return ""
-    with torch.no_grad():
-        return float((policy(x).argmax(-1) == y).float().mean())
+        logits = policy(x)
+        return float(nn.functional.cross_entropy(logits, y)), float((logits.argmax(-1) == y).float().mean())

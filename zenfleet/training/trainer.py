@@ -82,9 +82,9 @@ class Trainer:
         """Fresh weights of the condition seed, or (fine-tuning) the checkpoint in policy.path."""
         if not self.cfg.policy.path:
             return init_policy(self.cfg.policy.hidden, self.seed)
-        weights, meta = load_checkpoint(self.cfg.policy.path)
+        state, meta = _checkpoint_state(self.cfg.policy.path)
         net = PolicyNet(meta.hidden)
-        net.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in weights.items()})
+        net.load_state_dict(state)
         return net
 
     # --- the loop --------------------------------------------------------------------------------------
@@ -129,13 +129,11 @@ class Trainer:
         saved as policy_bc.npz with bc.csv (per epoch) and bc.json (summary). A run stopped after it reloads
         policy_bc.npz rather than cloning again (the same bits: its streams derive from the condition seed)."""
         if (self.path / BC_POLICY).is_file():
-            weights, _ = load_checkpoint(self.path / BC_POLICY)
-            self.policy.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in weights.items()})
+            self.policy.load_state_dict(_checkpoint_state(self.path / BC_POLICY)[0])
             return
-        rng = np.random.default_rng([self.seed, 3])  # demonstration episodes, the baseline's draws, the order
-        demos = self.demos = collect_demonstrations(self.cfg, self.tc.bc_episodes, rng)
+        demos = self._demonstrations()
         t0 = time.perf_counter()
-        rows = clone(self.policy, demos, self.cfg, rng)
+        rows = clone(self.policy, demos, self.cfg, np.random.default_rng([self.seed, 4]))  # minibatch order
         fit_s = time.perf_counter() - t0
         (self.path / BC_CSV).unlink(missing_ok=True)
         self._append(BC_CSV, BC_COLUMNS, rows)
@@ -158,7 +156,8 @@ class Trainer:
                   f"{summary['holdout_accuracy']}", file=sys.stderr)
 
     def _demonstrations(self):
-        """The baseline's demonstrations of this condition (regenerated after a resume: the same seeds)."""
+        """The baseline's demonstrations of this condition, its episodes and the baseline's draws from their own
+        stream (so a resumed run regenerates the same ones)."""
         if self.demos is None:
             self.demos = collect_demonstrations(self.cfg, self.tc.bc_episodes, np.random.default_rng([self.seed, 3]))
         return self.demos
@@ -278,6 +277,12 @@ class Trainer:
                 writer.writeheader()
             for row in rows:
                 writer.writerow({k: _fmt(v) for k, v in row.items()})
+
+
+def _checkpoint_state(path) -> tuple[dict, PolicyMeta]:
+    """A checkpoint as a torch state dict, and its metadata."""
+    weights, meta = load_checkpoint(path)
+    return {k: torch.from_numpy(v.copy()) for k, v in weights.items()}, meta
 
 
 def _fmt(value):
