@@ -87,6 +87,12 @@ def _wall_s(run: Path) -> float | None:
         return None
 
 
+def _default_bc_coef() -> float:
+    from zenfleet.config import load_config
+
+    return load_config(None, []).train.bc_coef
+
+
 def twin_eval(name: str, topology: str, out: Path, cache: dict) -> dict:
     """Seeds 2000-2004 in the twin, 300 s each: the clone before PPO, the trained policy, and (once per
     topology, in `cache`) the scripted baseline and the random policy on the same seeds."""
@@ -159,11 +165,17 @@ def main() -> int:
     summary_path = out / "evaluation.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {"conditions": {}}
     summary["budget"] = {"env_steps_per_condition": args.steps, "agent_steps_per_condition": args.steps * 10,
-                         "init": args.init, "paper_env_steps": 2_000_000, "fleet_seeds": list(FLEET_SEEDS),
+                         "init": args.init, "bc_coef": _default_bc_coef(), "paper_env_steps": 2_000_000,
+                         "fleet_seeds": list(FLEET_SEEDS),
                          "fleet_evaluation": "the paper grid: zenfleet grid configs/grids/paper.toml"}
     names = [f"{t}_h{h}" for h in HIDDEN for t in TOPOLOGIES]
     for name in args.only or names:
         topology, hidden = name.split("_h")
+        entry = summary["conditions"].get(name, {})
+        if (not (runs / name / "manifest.json").is_file() and (out / f"{name}.npz").is_file()
+                and entry.get("training", {}).get("env_steps") == args.steps and "twin_eval" in entry):
+            print(f"{name}: trained and evaluated in {out} already (its run folder is gone)", file=sys.stderr)
+            continue
         trained = train(name, topology, int(hidden), args.steps, args.eval_every, runs, out, args.init)
         entry = summary["conditions"].setdefault(name, {})
         entry.update({"topology": topology, "hidden": int(hidden), "training": trained})

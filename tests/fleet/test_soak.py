@@ -14,7 +14,7 @@ from tests.fleet.fleet_helpers import alive, zenfleet
 
 pytestmark = pytest.mark.slow
 
-RUNS = 20
+RUNS = 12  # enough for the first five runs and the last five to be apart
 
 
 def _listening_ports() -> set[int]:
@@ -55,7 +55,7 @@ def _world_peak_rss_mb(run: Path) -> float:
     raise AssertionError(f"no RESOURCES line in {run / 'logs' / 'world.log'}")
 
 
-def test_twenty_runs_back_to_back_leave_nothing_behind(tmp_path):
+def test_twelve_runs_back_to_back_leave_nothing_behind(tmp_path):
     tmp = Path(tempfile.gettempdir())
     temp_before = set(os.listdir(tmp))
     rss, ports = [], []

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from zenfleet.config import load_config
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
+from zenfleet.training.evaluate import evaluate
 from zenfleet.twin.fleet_batch import FleetBatch
 
 
@@ -32,3 +34,13 @@ def test_a_fleet_decides_the_same_in_a_batch_as_alone():
         assert ctl_batch._right_mean[n:2 * n] == ctl_alone._right_mean
         batch.step(d_batch.actions.reshape(3, n), d_batch.intents, d_batch.forget)
         alone.step(d_alone.actions.reshape(1, n), d_alone.intents, d_alone.forget)
+
+
+@pytest.mark.slow
+def test_baseline_delivers_boxes_in_most_seeds():
+    """Whole 300 s episodes of seeds 0-4, batched (each fleet's metrics are its lone twin run's, tested in
+    tests/training/test_trainer.py)."""
+    results = evaluate(load_config(None, ["policy.kind=baseline"]), None, range(5), n_threads=2)
+    delivered = [r["transport"] for r in results]
+    print(f"baseline boxes delivered per 300 s episode, seeds 0-4: {delivered}")
+    assert sum(d >= 1 for d in delivered) >= 4, delivered

@@ -11,8 +11,10 @@ import pytest
 import torch
 
 from zenfleet.config import ConfigError, load_config
-from zenfleet.policy.checkpoint import load_checkpoint
+from zenfleet.policy.checkpoint import PolicyMeta, load_checkpoint, torch_weights
 from zenfleet.policy.network import init_policy
+from zenfleet.policy.runtime import NumpyPolicy
+from zenfleet.robot_io.observation_spec import SLICES
 from zenfleet.run_record import RunRecord
 from zenfleet.training.imitation import Demonstrations, action_shares, clone, collect_demonstrations
 from zenfleet.training.trainer import Trainer
@@ -121,9 +123,51 @@ def test_ppo_keeps_the_demonstrations_in_its_loss_with_bc_coef(tmp_path):
     with open(record.path / "train.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 2 and all(float(r["bc_loss"]) > 0 for r in rows)
-    plain = load_config(None, [*TINY, "train.steps=40"])
+    plain = load_config(None, [*TINY, "train.steps=40", "train.bc_coef=0"])
     record = RunRecord("train", plain, ["train"], path=tmp_path / "plain")
     with record:
         Trainer(plain, record, progress=False).train()
     with open(record.path / "train.csv", newline="") as fh:
         assert float(next(csv.DictReader(fh))["bc_loss"]) == 0.0
+
+
+def test_a_dagger_round_lets_the_learner_act_and_the_baseline_label():
+    cfg = load_config(None, TINY)
+    baseline = collect_demonstrations(cfg, 2, np.random.default_rng(5))
+    weights = torch_weights(init_policy(16, 0))
+    weights["head.bias"][:] = [0, 0, 0, 100, 0]  # a learner that always stops
+    shadow = collect_demonstrations(cfg, 2, np.random.default_rng(5), NumpyPolicy(weights, PolicyMeta(hidden=16)),
+                                    first_episode=3)
+    assert np.array_equal(np.unique(shadow.episode), [3, 4]) and len(shadow.actions) == len(baseline.actions)
+    # the same episode seeds: the same first observation; then the learner drove, and the robots stood still
+    assert np.array_equal(shadow.obs[0], baseline.obs[0]) and not np.array_equal(shadow.obs, baseline.obs)
+    last_action = shadow.obs[:, SLICES["action_history"]][:, :5]  # most recent first, one-hot
+    moved = last_action.sum(axis=1) > 0  # every step but each episode's first
+    assert moved.mean() > 0.9 and np.all(last_action[moved].argmax(axis=1) == 3)
+    # while the labels are the baseline's: it would have driven
+    assert action_shares(shadow.actions)[3] < 0.5 and len(set(shadow.actions.tolist())) > 1
+    both = baseline + shadow
+    assert len(both.actions) == len(baseline.actions) + len(shadow.actions) and len(both.boxes) == 4
+
+
+def test_dagger_rounds_are_logged_kept_and_replayed_on_resume(tmp_path):
+    cfg = load_config(None, [*TINY, "train.steps=40", "train.dagger_rounds=2", "train.dagger_episodes=2"])
+    record = RunRecord("train", cfg, ["train"], path=tmp_path / "dagger")
+    with record:
+        trainer = Trainer(cfg, record, progress=False)
+        trainer.train()
+    run = record.path
+    summary = json.loads((run / "bc.json").read_text())
+    assert [r["actor"] for r in summary["rounds"]] == ["baseline", "clone", "clone"]
+    assert [r["episodes"] for r in summary["rounds"]] == [3, 2, 2] and summary["episodes"] == 7
+    assert summary["samples"] == sum(r["samples"] for r in summary["rounds"]) == len(trainer.demos.actions)
+    with open(run / "bc.csv", newline="") as fh:
+        assert [(int(r["round"]), int(r["epoch"])) for r in csv.DictReader(fh)] == [
+            (0, 1), (0, 2), (1, 1), (1, 2), (2, 1), (2, 2)]
+    assert (run / "policy_bc_round1.npz").is_file() and (run / "policy_bc_round2.npz").is_file()
+    assert not np.array_equal(*(load_checkpoint(run / f"policy_bc_round{k}.npz")[0]["head.weight"] for k in (1, 2)))
+    # a resumed run replays the rounds with the kept clones: the same demonstrations for PPO's term
+    again = Trainer(cfg, RunRecord.reopen(run, ["train", "--resume"]), progress=False)  # its saved state
+    assert again.demos is None and again.update_idx == trainer.update_idx
+    replayed = again._demonstrations()
+    assert np.array_equal(replayed.obs, trainer.demos.obs) and np.array_equal(replayed.actions, trainer.demos.actions)

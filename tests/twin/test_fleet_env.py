@@ -9,7 +9,6 @@ from zenfleet.config import load_config
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
 from zenfleet.twin.fleet_batch import FleetBatch
 from zenfleet.twin.fleet_env import FleetEnv
-from zenfleet.twin.runner import run_episode
 
 
 def test_parallel_api_shapes():
@@ -132,10 +131,3 @@ def test_reward_sums_to_the_score_gained():
         total += rewards["robot_0"]
     assert total == pytest.approx(env.metrics()["score"] - start)
 
-
-@pytest.mark.slow
-def test_baseline_delivers_boxes_in_most_seeds():
-    seeds = range(5)
-    delivered = [run_episode(load_config(None, ["policy.kind=baseline", f"seed={s}"]))["transport"] for s in seeds]
-    print(f"baseline boxes delivered per 300 s episode, seeds 0-4: {delivered}")
-    assert sum(d >= 1 for d in delivered) >= 4, delivered

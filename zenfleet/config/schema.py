@@ -248,16 +248,21 @@ class TrainConfig:
     init: Literal["fresh", "bc"] = setting(
         "fresh", "what PPO starts from: fresh weights of the condition seed, or `bc`, a clone of the scripted "
                  "baseline's demonstrations on this topology (behaviour cloning; policy.path must be empty)")
-    bc_episodes: int = setting(16, "bc: demonstration episodes of the baseline (of train.episode_steps)",
+    bc_episodes: int = setting(48, "bc: demonstration episodes of the baseline (of train.episode_steps)",
                                rule=Range(1, 100_000, integer=True), unit="episodes")
-    bc_epochs: int = setting(10, "bc: passes over the demonstrations", rule=Range(1, 10_000, integer=True))
+    bc_epochs: int = setting(20, "bc: passes over the demonstrations", rule=Range(1, 10_000, integer=True))
     bc_lr: float = setting(1e-3, "bc: Adam's rate for the cross-entropy fit", rule=RATE)
     bc_minibatch: int = setting(1024, "bc: robot steps per minibatch", rule=Range(1, MAX_AGENT_SAMPLES, integer=True),
                                 unit="agent samples")
     bc_holdout: int = setting(8, "bc: every bc_holdout-th demonstration episode is held out to measure the fit "
                                  "(1: none)", rule=Range(1, 1000, integer=True), unit="episodes")
-    bc_coef: float = setting(0.0, "bc: weight of the demonstrations' cross-entropy in every PPO minibatch's loss, "
-                                  "keeping the clone's skill while PPO moves it (DAPG's term; 0: none)",
+    dagger_rounds: int = setting(0, "bc: DAgger rounds after the first fit: the clone acts, the baseline labels what "
+                                    "its robots observe, and the clone is refitted on all rounds so far (0: none)",
+                                 rule=Range(0, 100, integer=True), unit="rounds")
+    dagger_episodes: int = setting(16, "bc: episodes per DAgger round", rule=Range(1, 100_000, integer=True),
+                                   unit="episodes")
+    bc_coef: float = setting(1.0, "bc: weight of the demonstrations' cross-entropy in every PPO minibatch's loss, "
+                                  "keeping the clone's skill while PPO moves it (DAPG's term; 0: none, plain PPO)",
                              rule=Range(0.0, 1000.0))
     bc_coef_decay: float = setting(1.0, "bc: bc_coef is multiplied by this after every update (1: constant)",
                                    rule=Range(0.0, 1.0, lo_open=True))

@@ -1,17 +1,18 @@
-"""Behaviour cloning: the scripted baseline's demonstrations in the twin, and a policy fitted to them."""
+"""Behaviour cloning: the scripted baseline's demonstrations in the twin (DAgger rounds), and a policy fitted."""
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
 from torch import nn
 
 from zenfleet.config.schema import Config
+from zenfleet.policy.runtime import NumpyPolicy
 from zenfleet.robot_agent.baseline import BaselineController
-from zenfleet.robot_agent.controllers import N_UNIFORMS
+from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller
 from zenfleet.training.rollout import training_config
 from zenfleet.twin.fleet_batch import FleetBatch
 
@@ -24,25 +25,39 @@ class Demonstrations:
     obs: np.ndarray  # (M, 81) float32
     actions: np.ndarray  # (M,) int64
     episode: np.ndarray  # (M,) int32
-    boxes: np.ndarray  # (episodes,) boxes the baseline delivered in each
+    boxes: np.ndarray  # (episodes,) boxes delivered in each, by whoever acted (the baseline, or the learner)
     collect_s: float
 
     @property
     def samples_per_s(self) -> float:
         return len(self.actions) / max(self.collect_s, 1e-9)
 
+    def __add__(self, other: Demonstrations) -> Demonstrations:
+        """Both sets, as DAgger aggregates its rounds (episode ids must not overlap)."""
+        return Demonstrations(np.concatenate([self.obs, other.obs]), np.concatenate([self.actions, other.actions]),
+                              np.concatenate([self.episode, other.episode]), np.concatenate([self.boxes, other.boxes]),
+                              self.collect_s + other.collect_s)
 
-def collect_demonstrations(cfg: Config, episodes: int, rng: np.random.Generator) -> Demonstrations:
+
+def collect_demonstrations(cfg: Config, episodes: int, rng: np.random.Generator, learner: NumpyPolicy | None = None,
+                           first_episode: int = 0) -> Demonstrations:
     """`episodes` episodes of the scripted baseline on cfg's topology, train.n_envs fleets at a time, each of
     train.episode_steps (0: the world's). The observations are the policy's own (the same brains, messages
     and faults), so what a robot sees of its neighbours is what this topology lets it hear. Episode seeds
-    and the controller's random draws come from `rng`; a fleet that delivers every box stops contributing."""
+    and the controller's random draws come from `rng`; a fleet that delivers every box stops contributing.
+
+    With a `learner` (a DAgger round, Ross et al. 2011) the learner acts, as a deployed network does (its
+    sampling, no intents), and the baseline only labels: it decides in the background on what the learner's
+    robots observe, so the labels cover the states the learner's own mistakes lead to. Episodes are numbered
+    from `first_episode`."""
     cfg = training_config(cfg)
     tc = cfg.train
     b = min(tc.n_envs, episodes)
     env = FleetBatch(cfg, n_envs=b, n_threads=tc.threads)
     n, steps = env.n, cfg.world.episode_steps
     controller = BaselineController(cfg, b * n)
+    deployed = replace(cfg, policy=replace(cfg.policy, kind="network"))  # as a robot process plays a checkpoint
+    actor = make_controller(deployed, b * n, learner) if learner is not None else None
     obs, actions, episode, boxes = [], [], [], []
     t0 = time.perf_counter()
     for first in range(0, episodes, b):
@@ -53,11 +68,14 @@ def collect_demonstrations(cfg: Config, episodes: int, rng: np.random.Generator)
         ended = np.zeros(b, dtype=int)  # boxes each fleet's episode delivered
         for _ in range(steps):
             flat = env.obs.reshape(b * n, -1)
-            d = controller.decide(env.brains.view(), flat, rng.random((b * n, N_UNIFORMS)))
+            uniforms = rng.random((b * n, N_UNIFORMS))
+            d = controller.decide(env.brains.view(), flat, uniforms)
             take = (env.alive & running[:, None]).reshape(-1)
             obs.append(flat[take].copy())
             actions.append(d.actions[take].astype(np.int64))
-            episode.append(np.repeat(first + np.arange(b), n)[take].astype(np.int32))
+            episode.append(np.repeat(first_episode + first + np.arange(b), n)[take].astype(np.int32))
+            if actor is not None:
+                d = actor.decide(env.brains.view(), flat, uniforms)
             out = env.step(d.actions, d.intents, d.forget)
             done = np.flatnonzero(out.terminated)
             if len(done):  # every box delivered: the world stops there; it idles in a fresh episode, unrecorded

@@ -30,7 +30,8 @@ STATE = "train_state.pt"  # everything resume needs
 BC_POLICY = "policy_bc.npz"  # train.init = "bc": the cloned policy PPO starts from
 BC_CSV = "bc.csv"
 BC_SUMMARY = "bc.json"
-BC_COLUMNS = ("epoch", "loss", "accuracy", "holdout_loss", "holdout_accuracy", "samples_per_s")
+BC_ROUND = "policy_bc_round{}.npz"  # the clone that acted in DAgger round k (kept: a resume replays the rounds)
+BC_COLUMNS = ("round", "epoch", "loss", "accuracy", "holdout_loss", "holdout_accuracy", "samples_per_s")
 TRAIN_CSV = "train.csv"
 EVAL_CSV = "eval.csv"
 TRAIN_COLUMNS = ("update", "env_steps", "agent_steps", "episodes", "wall_s", "env_steps_per_s", "collect_s",
@@ -131,17 +132,32 @@ class Trainer:
         if (self.path / BC_POLICY).is_file():
             self.policy.load_state_dict(_checkpoint_state(self.path / BC_POLICY)[0])
             return
-        demos = self._demonstrations()
-        t0 = time.perf_counter()
-        rows = clone(self.policy, demos, self.cfg, np.random.default_rng([self.seed, 4]))  # minibatch order
-        fit_s = time.perf_counter() - t0
         (self.path / BC_CSV).unlink(missing_ok=True)
-        self._append(BC_CSV, BC_COLUMNS, rows)
-        summary = {"episodes": self.tc.bc_episodes, "samples": len(demos.actions),
-                   "baseline_boxes_mean": float(demos.boxes.mean()), "action_shares": action_shares(demos.actions),
-                   "collect_s": round(demos.collect_s, 2), "demo_samples_per_s": round(demos.samples_per_s, 1),
-                   "fit_s": round(fit_s, 2), "bc_samples_per_s": round(len(demos.actions) * self.tc.bc_epochs
-                                                                         / max(fit_s, 1e-9), 1),
+        demos, rounds, rows, fit_s, fitted = None, [], [], 0.0, 0
+        for k in range(self.tc.dagger_rounds + 1):
+            learner = None
+            if k:  # the clone so far acts: kept, so that a resume can replay this round
+                weights, meta = torch_weights(self.policy), PolicyMeta(hidden=self.cfg.policy.hidden)
+                _atomic(self.path / BC_ROUND.format(k), lambda p, w=weights, m=meta: save_checkpoint(p, w, m))
+                learner = NumpyPolicy(weights, meta)
+            new = self._round(k, learner)
+            demos = new if demos is None else demos + new
+            rounds.append({"round": k, "actor": "clone" if k else "baseline", "episodes": len(new.boxes),
+                           "samples": len(new.actions), "boxes_mean": float(new.boxes.mean()),
+                           "collect_s": round(new.collect_s, 2)})
+            t0 = time.perf_counter()
+            minibatch_order = np.random.default_rng([self.seed, 4] if k == 0 else [self.seed, 4, k])
+            fit = [{"round": k, **r} for r in clone(self.policy, demos, self.cfg, minibatch_order)]
+            fit_s += time.perf_counter() - t0
+            fitted += len(demos.actions) * self.tc.bc_epochs
+            rows += fit
+            self._append(BC_CSV, BC_COLUMNS, fit)
+        self.demos = demos
+        summary = {"episodes": len(demos.boxes), "samples": len(demos.actions),
+                   "baseline_boxes_mean": rounds[0]["boxes_mean"], "action_shares": action_shares(demos.actions),
+                   "rounds": rounds, "collect_s": round(demos.collect_s, 2),
+                   "demo_samples_per_s": round(demos.samples_per_s, 1), "fit_s": round(fit_s, 2),
+                   "bc_samples_per_s": round(fitted / max(fit_s, 1e-9), 1),
                    **{k: rows[-1][k] for k in ("loss", "accuracy", "holdout_accuracy")}}
         self.wall_s += demos.collect_s + fit_s
         _atomic(self.path / BC_SUMMARY, lambda p: Path(p).write_text(json.dumps(summary, indent=2) + "\n"))
@@ -155,11 +171,23 @@ class Trainer:
                   f"{summary['fit_s']:.0f} s: accuracy {summary['accuracy']:.3f}, held out "
                   f"{summary['holdout_accuracy']}", file=sys.stderr)
 
+    def _round(self, k: int, learner: NumpyPolicy | None):
+        """Demonstration round k: the baseline's own episodes (k = 0) or a DAgger round with `learner` acting,
+        each round's episodes and draws from its own stream of the condition seed."""
+        tc = self.tc
+        episodes, first = (tc.bc_episodes, 0) if k == 0 else (tc.dagger_episodes,
+                                                              tc.bc_episodes + (k - 1) * tc.dagger_episodes)
+        rng = np.random.default_rng([self.seed, 3] if k == 0 else [self.seed, 3, k])
+        return collect_demonstrations(self.cfg, episodes, rng, learner, first)
+
     def _demonstrations(self):
-        """The baseline's demonstrations of this condition, its episodes and the baseline's draws from their own
-        stream (so a resumed run regenerates the same ones)."""
+        """Every round's demonstrations of this condition (a resumed run replays them: the same streams, and
+        the clones that acted, kept in the run folder)."""
         if self.demos is None:
-            self.demos = collect_demonstrations(self.cfg, self.tc.bc_episodes, np.random.default_rng([self.seed, 3]))
+            for k in range(self.tc.dagger_rounds + 1):
+                learner = NumpyPolicy.load(self.path / BC_ROUND.format(k)) if k else None
+                new = self._round(k, learner)
+                self.demos = new if self.demos is None else self.demos + new
         return self.demos
 
     def _anchor(self) -> tuple | None:
