@@ -133,14 +133,12 @@ class Trainer:
             self.policy.load_state_dict(_checkpoint_state(self.path / BC_POLICY)[0])
             return
         (self.path / BC_CSV).unlink(missing_ok=True)
-        demos, rounds, rows, fit_s, fitted = None, [], [], 0.0, 0
+        demos, rounds, fit, fit_s, fitted = None, [], [], 0.0, 0
         for k in range(self.tc.dagger_rounds + 1):
-            learner = None
-            if k:  # the clone so far acts: kept, so that a resume can replay this round
+            if k:  # the clone so far acts, kept so that a resume can replay this round
                 weights, meta = torch_weights(self.policy), PolicyMeta(hidden=self.cfg.policy.hidden)
                 _atomic(self.path / BC_ROUND.format(k), lambda p, w=weights, m=meta: save_checkpoint(p, w, m))
-                learner = NumpyPolicy(weights, meta)
-            new = self._round(k, learner)
+            new = self._round(k)
             demos = new if demos is None else demos + new
             rounds.append({"round": k, "actor": "clone" if k else "baseline", "episodes": len(new.boxes),
                            "samples": len(new.actions), "boxes_mean": float(new.boxes.mean()),
@@ -150,7 +148,6 @@ class Trainer:
             fit = [{"round": k, **r} for r in clone(self.policy, demos, self.cfg, minibatch_order)]
             fit_s += time.perf_counter() - t0
             fitted += len(demos.actions) * self.tc.bc_epochs
-            rows += fit
             self._append(BC_CSV, BC_COLUMNS, fit)
         self.demos = demos
         summary = {"episodes": len(demos.boxes), "samples": len(demos.actions),
@@ -158,7 +155,7 @@ class Trainer:
                    "rounds": rounds, "collect_s": round(demos.collect_s, 2),
                    "demo_samples_per_s": round(demos.samples_per_s, 1), "fit_s": round(fit_s, 2),
                    "bc_samples_per_s": round(fitted / max(fit_s, 1e-9), 1),
-                   **{k: rows[-1][k] for k in ("loss", "accuracy", "holdout_accuracy")}}
+                   **{k: fit[-1][k] for k in ("loss", "accuracy", "holdout_accuracy")}}
         self.wall_s += demos.collect_s + fit_s
         _atomic(self.path / BC_SUMMARY, lambda p: Path(p).write_text(json.dumps(summary, indent=2) + "\n"))
         meta = PolicyMeta(hidden=self.cfg.policy.hidden, topology=self.cfg.topology.name, training_seed=self.seed,
@@ -171,10 +168,11 @@ class Trainer:
                   f"{summary['fit_s']:.0f} s: accuracy {summary['accuracy']:.3f}, held out "
                   f"{summary['holdout_accuracy']}", file=sys.stderr)
 
-    def _round(self, k: int, learner: NumpyPolicy | None):
-        """Demonstration round k: the baseline's own episodes (k = 0) or a DAgger round with `learner` acting,
-        each round's episodes and draws from its own stream of the condition seed."""
+    def _round(self, k: int):
+        """Demonstration round k: the baseline's own episodes (k = 0) or a DAgger round with the clone kept for
+        it acting, each round's episodes and draws from its own stream of the condition seed."""
         tc = self.tc
+        learner = NumpyPolicy.load(self.path / BC_ROUND.format(k)) if k else None
         episodes, first = (tc.bc_episodes, 0) if k == 0 else (tc.dagger_episodes,
                                                               tc.bc_episodes + (k - 1) * tc.dagger_episodes)
         rng = np.random.default_rng([self.seed, 3] if k == 0 else [self.seed, 3, k])
@@ -185,8 +183,7 @@ class Trainer:
         the clones that acted, kept in the run folder)."""
         if self.demos is None:
             for k in range(self.tc.dagger_rounds + 1):
-                learner = NumpyPolicy.load(self.path / BC_ROUND.format(k)) if k else None
-                new = self._round(k, learner)
+                new = self._round(k)
                 self.demos = new if self.demos is None else self.demos + new
         return self.demos
 
