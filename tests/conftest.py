@@ -1,11 +1,15 @@
-"""Shared fixtures: configs built through the real loader (so every test config is validated), and the
-`zenfleet` command in a child process."""
+"""Shared fixtures: configs built through the real loader (so every test config is validated), the `zenfleet`
+command in a child process, and waiting on and stopping child processes."""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import subprocess
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -23,10 +27,74 @@ def run_zenfleet(*args: str, env: dict | None = None, timeout: float = 300) -> s
                           timeout=timeout, env=env)
 
 
-@pytest.fixture
-def zenfleet_cli():
-    """run_zenfleet, for tests outside the packages whose helpers import it."""
+@pytest.fixture(scope="session")
+def zenfleet_cli() -> Callable[..., subprocess.CompletedProcess]:
+    """run_zenfleet: `python -m zenfleet ARGS` from the repository root, its output captured."""
     return run_zenfleet
+
+
+@pytest.fixture(scope="session")
+def repo() -> Path:
+    """The repository root (where child processes run `python -m zenfleet`)."""
+    return REPO
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie (exited, not reaped) is not alive
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.fixture(scope="session")
+def alive() -> Callable[[int], bool]:
+    """alive(pid): the process runs (a zombie does not)."""
+    return _alive
+
+
+def _wait_for(predicate, timeout_s: float, what, proc: subprocess.Popen | None = None) -> None:
+    """Until predicate(); `what` says what for (a string, or a function giving one at the failure)."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"the process exited ({proc.returncode}) while waiting for "
+                                 f"{what() if callable(what) else what}")
+        assert time.monotonic() < deadline, f"timed out waiting for {what() if callable(what) else what}"
+        time.sleep(0.05)
+
+
+@pytest.fixture(scope="session")
+def wait_for() -> Callable[..., None]:
+    """wait_for(predicate, timeout_s, what, proc=None): readiness, never sleeps; fails early if `proc` exits."""
+    return _wait_for
+
+
+def _stop_group(proc: subprocess.Popen, grace_s: float = 0.0) -> None:
+    """Stop the process group `proc` leads and reap it: SIGTERM and up to grace_s to exit cleanly (if grace_s > 0),
+    then SIGKILL to whatever of the group is left (a stopped process dies of it too); its pipes closed."""
+    if grace_s > 0 and proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(grace_s)
+    with contextlib.suppress(ProcessLookupError, PermissionError):  # the group's stragglers, if any
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(30)
+    for pipe in (proc.stdin, proc.stdout, proc.stderr):
+        if pipe:
+            with contextlib.suppress(OSError):  # a broken pipe: nothing more to say to it
+                pipe.close()
+
+
+@pytest.fixture(scope="session")
+def stop_group() -> Callable[..., None]:
+    """stop_group(proc, grace_s=0.0): the process group `proc` leads stopped (SIGKILL, SIGTERM first with a grace
+    time) and reaped, always (a test's teardown)."""
+    return _stop_group
 
 
 class Arena:

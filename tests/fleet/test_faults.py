@@ -10,8 +10,6 @@ from pathlib import Path
 
 import pytest
 
-from tests.fleet.fleet_helpers import REPO, Launch, wait_for, zenfleet
-
 pytestmark = pytest.mark.slow
 
 
@@ -23,11 +21,11 @@ def _hash(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def test_same_drop_pattern_in_both_transports(tmp_path):
+def test_same_drop_pattern_in_both_transports(tmp_path, zenfleet_cli):
     args = ["--seconds", "16", "--seed", "4", "--json", "--set", "faults.packet_loss=0.3",
             "--set", "faults.delay_ticks=1", "--set", "faults.jitter_ticks=1", "--topology", "mh"]
-    twin = zenfleet("sim", *args, "--out", str(tmp_path / "sim"))
-    fleet = zenfleet("run", *args, "--quiet", "--out", str(tmp_path / "run"))
+    twin = zenfleet_cli("sim", *args, "--out", str(tmp_path / "sim"))
+    fleet = zenfleet_cli("run", *args, "--quiet", "--out", str(tmp_path / "run"))
     assert twin.returncode == 0 and fleet.returncode == 0, fleet.stderr
     a, b = json.loads(twin.stdout), json.loads(fleet.stdout)
     assert a["messages"] == b["messages"] and b["ledger_ok"] and a["ledger_ok"]
@@ -35,10 +33,10 @@ def test_same_drop_pattern_in_both_transports(tmp_path):
     assert _hash(tmp_path / "sim" / "trajectory.csv") == _hash(tmp_path / "run" / "trajectory.csv")
 
 
-def test_a_killed_robot_is_detected_fast_and_the_run_finishes_without_it(tmp_path):
+def test_a_killed_robot_is_detected_fast_and_the_run_finishes_without_it(tmp_path, zenfleet_cli):
     run = tmp_path / "r"
-    out = zenfleet("run", "--seconds", "10", "--out", str(run), "--quiet", "--json", "--set", "world.n_robots=4",
-                   "--set", 'faults.schedule=[{tick = 15, action = "kill", target = "2"}]')
+    out = zenfleet_cli("run", "--seconds", "10", "--out", str(run), "--quiet", "--json", "--set", "world.n_robots=4",
+                       "--set", 'faults.schedule=[{tick = 15, action = "kill", target = "2"}]')
     assert out.returncode == 0, out.stderr
     metrics = json.loads(out.stdout)
     events = _events(run)
@@ -52,11 +50,11 @@ def test_a_killed_robot_is_detected_fast_and_the_run_finishes_without_it(tmp_pat
     assert {r[8] for r in rows if r[1] == "2" and int(r[0]) >= 15} == {"3"}  # it stands still (STOP)
 
 
-def test_a_hung_robot_goes_inactive_after_its_lease_and_recovers(tmp_path):
+def test_a_hung_robot_goes_inactive_after_its_lease_and_recovers(tmp_path, zenfleet_cli):
     run = tmp_path / "r"
     # Lockstep runs at its own pace: a long episode so that the 1.5 s (wall) hang ends well before it does.
-    out = zenfleet("run", "--seconds", "150", "--out", str(run), "--quiet", "--json", "--set", "world.n_robots=3",
-                   "--set", 'faults.schedule=[{tick = 10, action = "hang", target = "1", args = [1.5]}]')
+    out = zenfleet_cli("run", "--seconds", "150", "--out", str(run), "--quiet", "--json", "--set", "world.n_robots=3",
+                       "--set", 'faults.schedule=[{tick = 10, action = "hang", target = "1", args = [1.5]}]')
     assert out.returncode == 0, out.stderr
     events = _events(run)
     kinds = [(e["kind"], e.get("robot")) for e in events]
@@ -70,11 +68,11 @@ def test_a_hung_robot_goes_inactive_after_its_lease_and_recovers(tmp_path):
     assert json.loads(out.stdout)["ledger_ok"]
 
 
-def test_a_revived_robot_rejoins_and_acts(tmp_path):
+def test_a_revived_robot_rejoins_and_acts(tmp_path, zenfleet_cli):
     run = tmp_path / "r"
-    out = zenfleet("run", "--seconds", "10", "--out", str(run), "--quiet", "--json", "--set", "world.n_robots=3",
-                   "--set", 'faults.schedule=[{tick = 5, action = "kill", target = "0"}, '
-                            '{tick = 20, action = "revive", target = "0"}]')
+    out = zenfleet_cli("run", "--seconds", "10", "--out", str(run), "--quiet", "--json", "--set", "world.n_robots=3",
+                       "--set", 'faults.schedule=[{tick = 5, action = "kill", target = "0"}, '
+                                '{tick = 20, action = "revive", target = "0"}]')
     assert out.returncode == 0, out.stderr
     events = _events(run)
     assert any(e["kind"] == "robot_respawned" for e in events)
@@ -87,15 +85,15 @@ def test_a_revived_robot_rejoins_and_acts(tmp_path):
     assert 0 in metrics["alive"] and metrics["reports_missing"] == [] and metrics["ledger_ok"]
 
 
-def test_live_faults_take_effect_by_the_next_tick(tmp_path):
+def test_live_faults_take_effect_by_the_next_tick(tmp_path, fleet, repo):
     run = tmp_path / "r"
     # Long enough (2000 ticks, ~20 s here) that the fault commands, each a new process, land during the run.
-    with Launch(run, "--seconds", "400", "--set", "world.n_robots=4", "--topology", "ring") as launch:
+    with fleet.launch(run, "--seconds", "400", "--set", "world.n_robots=4", "--topology", "ring") as launch:
         launch.wait_started()
 
         def fault(*words: str) -> dict:
             out = subprocess.run([sys.executable, "-m", "zenfleet", "fault", "--run", str(run), "--json", *words],
-                                 capture_output=True, text=True, cwd=REPO, timeout=60)
+                                 capture_output=True, text=True, cwd=repo, timeout=60)
             reply = json.loads(out.stdout) if out.stdout.strip() else {}
             return {"code": out.returncode, "stderr": out.stderr[-300:], **reply}
 
@@ -106,8 +104,8 @@ def test_live_faults_take_effect_by_the_next_tick(tmp_path):
         assert cut["code"] == 0 and cut["ok"] and cut["effective_tick"] <= now["tick"], (cut, now)
         assert fault("loss", "2")["code"] == 2  # refused before sending: not a probability
         assert fault("kill", "9")["code"] == 2  # refused before sending: no such robot
-        wait_for(lambda: json.loads((run / "metrics.json").read_text()).get("tick", 0) >= 150, 120,
-                  "ticks after the cut", launch.proc)
+        fleet.wait_for(lambda: json.loads((run / "metrics.json").read_text()).get("tick", 0) >= 150, 120,
+                       "ticks after the cut", launch.proc)
         assert launch.proc.wait(300) == 0
     metrics = json.loads((run / "metrics.json").read_text())
     effective = cut["effective_tick"]
@@ -120,10 +118,10 @@ def test_live_faults_take_effect_by_the_next_tick(tmp_path):
     assert metrics["messages"]["dropped_fault"] == 2 * (2000 - effective)
 
 
-def test_pre_run_dropout_starts_only_the_survivors_with_their_acl(tmp_path):
+def test_pre_run_dropout_starts_only_the_survivors_with_their_acl(tmp_path, zenfleet_cli):
     run = tmp_path / "r"
-    out = zenfleet("run", "--seconds", "4", "--out", str(run), "--quiet", "--json", "--topology", "ring",
-                   "--set", "faults.dropout=0.2", "--set", "topology.dropout_mode=preserve")
+    out = zenfleet_cli("run", "--seconds", "4", "--out", str(run), "--quiet", "--json", "--topology", "ring",
+                       "--set", "faults.dropout=0.2", "--set", "topology.dropout_mode=preserve")
     assert out.returncode == 0, out.stderr
     metrics = json.loads(out.stdout)
     dead = sorted(set(range(10)) - set(metrics["alive"]))

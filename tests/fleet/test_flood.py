@@ -13,7 +13,6 @@ import time
 import numpy as np
 import pytest
 
-from tests.fleet.fleet_helpers import Launch, alive, finish, tick, wait_for
 from zenfleet.comm import keys
 from zenfleet.comm.credentials import read_credentials
 from zenfleet.comm.messages import ActionCommand, RobotMessage, encode_action
@@ -77,18 +76,18 @@ def _flood(run, robot: int, seconds: float) -> dict[str, int]:
     return sent
 
 
-def test_a_flood_from_one_robots_credentials_is_counted_and_bounded(tmp_path):
-    with Launch(tmp_path / "r", "--seconds", "60", "--set", "world.n_robots=3", "--topology", "ring",
-                "--set", 'policy.kind="random"', "--no-figures") as launch:
+def test_a_flood_from_one_robots_credentials_is_counted_and_bounded(tmp_path, fleet):
+    with fleet.launch(tmp_path / "r", "--seconds", "60", "--set", "world.n_robots=3", "--topology", "ring",
+                      "--set", 'policy.kind="random"', "--no-figures") as launch:
         pids = launch.wait_started()
-        wait_for(lambda: tick(launch.run) >= 50, 60, "tick 50", launch.proc)
+        fleet.wait_for(lambda: fleet.tick(launch.run) >= 50, 60, "tick 50", launch.proc)
         before = {name: _rss_mb(pid) for name, pid in pids.items()}
         sampler = RssSampler(pids)
         sampler.start()
         sent = _flood(launch.run, 1, FLOOD_S)
         sampler.halt.set()  # the flood's window only: the world's end of run (maps, metrics) costs memory too
         sampler.join()
-        code, manifest = finish(launch)
+        code, manifest = fleet.finish(launch)
     growth = {name: round(sampler.peak[name] - before[name], 1) for name in pids}
     print(f"flood {sent}; peak RSS MB {({k: round(v, 1) for k, v in sampler.peak.items()})}; growth {growth}")
     assert all(g <= RSS_GROWTH_BOUND_MB for g in growth.values()), growth
@@ -102,7 +101,7 @@ def test_a_flood_from_one_robots_credentials_is_counted_and_bounded(tmp_path):
     # What robot 1 never sent arrived on its links: the ledger says so rather than balancing by accident.
     assert manifest["status"] == "invalid"
     assert {tuple(link) for link in metrics["ledger_violations"]} == {(1, 0), (1, 2)}
-    assert not any(alive(pid) for pid in launch.pids())
+    assert not any(fleet.alive(pid) for pid in launch.pids())
 
 
 def _ticks_done(run, n_robots: int) -> int:
@@ -114,14 +113,14 @@ def _ticks_done(run, n_robots: int) -> int:
         return 0
 
 
-def test_the_world_keeps_ticking_under_a_flood(tmp_path):
+def test_the_world_keeps_ticking_under_a_flood(tmp_path, fleet):
     """A flood on one robot's keys cannot starve the world's tick loop: in real time (ticks paced by the wall
     clock, a robot that misses a deadline keeps its last action) the ticks keep their pace while it lasts."""
     rtf, ctrl_dt_s = 1.0, 0.2
-    with Launch(tmp_path / "r", "--seconds", "400", "--set", "world.n_robots=3", "--mode", "realtime",
-                "--rtf", str(rtf), "--set", 'policy.kind="random"', "--no-figures") as launch:
+    with fleet.launch(tmp_path / "r", "--seconds", "400", "--set", "world.n_robots=3", "--mode", "realtime",
+                      "--rtf", str(rtf), "--set", 'policy.kind="random"', "--no-figures") as launch:
         launch.wait_started()
-        wait_for(lambda: _ticks_done(launch.run, 3) >= 10, 60, "tick 10", launch.proc)
+        fleet.wait_for(lambda: _ticks_done(launch.run, 3) >= 10, 60, "tick 10", launch.proc)
         t0, before = time.monotonic(), _ticks_done(launch.run, 3)
         _flood(launch.run, 2, FLOOD_S)
         elapsed, during = time.monotonic() - t0, _ticks_done(launch.run, 3) - before

@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.fleet.zenoh_helpers import acl_router
 from zenfleet.comm import keys
 from zenfleet.comm.acl import robot_subject
 from zenfleet.fleet.children import Children
@@ -62,11 +61,11 @@ def test_a_forked_command_has_its_output_and_exit_status(children):
     assert "invalid int value" in bad.log_path.read_text()
 
 
-def test_a_forked_robot_is_the_launchers_child_in_its_own_group(children, tmp_path):
+def test_a_forked_robot_is_the_launchers_child_in_its_own_group(children, tmp_path, zenoh):
     run, n = "forked", 3
     config = tmp_path / "config.toml"
     config.write_text(f'[world]\nn_robots = {n}\n\n[topology]\nname = "fc"\n')
-    with acl_router(run, ~np.eye(n, dtype=bool), tmp_path) as router:
+    with zenoh.router(run, ~np.eye(n, dtype=bool), tmp_path) as router:
         watcher = router.bus("operator")
         watcher.watch_alive(keys.alive(run, 1))
         child = children.spawn("robot_01", ["robot", "--id", "1", "--config", str(config), "--credentials",

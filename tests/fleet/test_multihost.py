@@ -21,7 +21,6 @@ from pathlib import Path
 
 import pytest
 
-from tests.fleet.fleet_helpers import netns_problem
 from zenfleet.comm import keys
 from zenfleet.comm.certs import create_authority, issue
 
@@ -40,8 +39,14 @@ def _probe_netns() -> None:
     _sh("ip", "netns", "del", probe)
 
 
-SKIP = netns_problem(os.geteuid(), shutil.which("ip"), _probe_netns)
-pytestmark = [pytest.mark.slow, pytest.mark.skipif(SKIP is not None, reason=SKIP or "")]
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _needs_netns(netns_problem) -> None:
+    why = netns_problem(os.geteuid(), shutil.which("ip"), _probe_netns)
+    if why is not None:
+        pytest.skip(why)
 
 
 @contextlib.contextmanager
@@ -78,14 +83,6 @@ def in_ns(ns: str, *cmd: str, **kw) -> subprocess.Popen:
                             stderr=subprocess.PIPE, text=True, start_new_session=True, **kw)
 
 
-def _stop(procs) -> None:
-    for p in procs:
-        if p.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(p.pid, signal.SIGKILL)
-        p.communicate(timeout=30)
-
-
 def _wait_for(predicate, timeout_s: float, what: str, proc: subprocess.Popen) -> None:
     deadline = time.monotonic() + timeout_s
     while not predicate():
@@ -109,7 +106,7 @@ def probe(ns: str, creds: Path, connect: str, sub=(), put=None, seconds=4.0) -> 
     return in_ns(ns, *cmd)
 
 
-def test_a_tls_fleet_across_three_hosts(tmp_path):
+def test_a_tls_fleet_across_three_hosts(tmp_path, stop_group):
     lone = subprocess.run([sys.executable, "-m", "zenfleet", "run", *ARGS, "--out", str(tmp_path / "one")],
                           cwd=REPO, capture_output=True, text=True, timeout=300)
     assert lone.returncode == 0, lone.stderr
@@ -135,7 +132,8 @@ def test_a_tls_fleet_across_three_hosts(tmp_path):
                 p.wait(30)
                 assert p.returncode == 0
         finally:
-            _stop(procs)
+            for p in procs:
+                stop_group(p)
         # the same episode as on one host over TCP
         assert _hash(run / "trajectory.csv") == _hash(tmp_path / "one" / "trajectory.csv")
         metrics = json.loads((run / "metrics.json").read_text())
@@ -173,4 +171,4 @@ def test_a_tls_fleet_across_three_hosts(tmp_path):
             refused = json.loads(probe(ns["B"], tmp_path / "forged.json", b, seconds=1).communicate(timeout=60)[0])
             assert not refused["opened"], refused
         finally:
-            _stop([router])
+            stop_group(router)

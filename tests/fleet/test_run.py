@@ -15,13 +15,11 @@ from pathlib import Path
 
 import pytest
 
-from tests.fleet.fleet_helpers import LONG_RUN, REPO, Launch, alive, events, finish, tick, wait_for, zenfleet
 
-
-def test_run_writes_the_run_folder_and_audit_trail(tmp_path):
+def test_run_writes_the_run_folder_and_audit_trail(tmp_path, fleet, zenfleet_cli):
     run = tmp_path / "fleet"
-    out = zenfleet("run", "--seconds", "6", "--out", str(run), "--quiet", "--set", "world.n_robots=4",
-                   "--topology", "ring")
+    out = zenfleet_cli("run", "--seconds", "6", "--out", str(run), "--quiet", "--set", "world.n_robots=4",
+                       "--topology", "ring")
     assert out.returncode == 0, out.stderr
     assert "transport" in out.stdout and "robot processes" in out.stdout
     assert out.stdout.startswith(f"run folder: {run}  (")  # --quiet too: the folder for `zenfleet fault`
@@ -50,13 +48,13 @@ def test_run_writes_the_run_folder_and_audit_trail(tmp_path):
     events = [json.loads(line) for line in (run / "events.jsonl").read_text().splitlines()]
     assert {"episode_started", "fleet_started", "run_finished"} <= {e["kind"] for e in events}
     assert all("tick" in e for e in events)
-    assert not any(alive(pid) for pid in manifest["processes"].values())
+    assert not any(fleet.alive(pid) for pid in manifest["processes"].values())
 
 
-def test_run_names_its_folder_before_the_first_tick_and_ends_with_what_next(tmp_path):
+def test_run_names_its_folder_before_the_first_tick_and_ends_with_what_next(tmp_path, repo):
     run = tmp_path / "next"
     out = subprocess.run([sys.executable, "-m", "zenfleet", "run", "--seconds", "2", "--out", str(run), "--set",
-                          "world.n_robots=3"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                          "world.n_robots=3"], cwd=repo, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                          timeout=300)  # one stream: the start line (stdout) against the progress lines (stderr)
     assert out.returncode == 0, out.stdout
     lines = out.stdout.splitlines()
@@ -70,8 +68,8 @@ def test_run_names_its_folder_before_the_first_tick_and_ends_with_what_next(tmp_
     assert any(line.endswith("zenfleet fault --run RUN_FOLDER kill 2") for line in steps)  # robots 0..2
 
 
-def test_processes_carry_their_names(tmp_path):
-    with Launch(tmp_path / "r", "--seconds", "20", "--set", "world.n_robots=3") as launch:
+def test_processes_carry_their_names(tmp_path, fleet):
+    with fleet.launch(tmp_path / "r", "--seconds", "20", "--set", "world.n_robots=3") as launch:
         pids = launch.wait_started()
         assert Path(f"/proc/{pids['robot_02']}/comm").read_text().strip() == "zf-robot-2"
         assert Path(f"/proc/{pids['world']}/comm").read_text().strip() == "zf-world"
@@ -82,58 +80,58 @@ def test_processes_carry_their_names(tmp_path):
 
 
 @pytest.mark.slow
-def test_ctrl_c_ends_the_run_cleanly_with_partial_results(tmp_path):
-    with Launch(tmp_path / "r", *LONG_RUN) as launch:
+def test_ctrl_c_ends_the_run_cleanly_with_partial_results(tmp_path, fleet):
+    with fleet.launch(tmp_path / "r", *fleet.LONG_RUN) as launch:
         pids = launch.wait_started()
-        wait_for(lambda: tick(launch.run) >= 50, 60, "partial metrics", launch.proc)
+        fleet.wait_for(lambda: fleet.tick(launch.run) >= 50, 60, "partial metrics", launch.proc)
         os.kill(launch.proc.pid, signal.SIGINT)
-        code, manifest = finish(launch)
+        code, manifest = fleet.finish(launch)
     assert code == 130 and manifest["status"] == "interrupted"
     metrics = json.loads((launch.run / "metrics.json").read_text())
     assert metrics["tick"] >= 50
-    assert not any(alive(pid) for pid in pids.values())
+    assert not any(fleet.alive(pid) for pid in pids.values())
 
 
 @pytest.mark.slow
-def test_a_crashed_robot_ends_the_run_as_failed(tmp_path):
-    with Launch(tmp_path / "r", *LONG_RUN) as launch:
+def test_a_crashed_robot_ends_the_run_as_failed(tmp_path, fleet):
+    with fleet.launch(tmp_path / "r", *fleet.LONG_RUN) as launch:
         pids = launch.wait_started()
         # kill it once ticks are being recorded, so there is a partial trajectory to keep
-        wait_for(lambda: (launch.run / "trajectory.csv").exists(), 60, "the first tick", launch.proc)
+        fleet.wait_for(lambda: (launch.run / "trajectory.csv").exists(), 60, "the first tick", launch.proc)
         os.kill(pids["robot_01"], signal.SIGKILL)
-        code, manifest = finish(launch)
+        code, manifest = fleet.finish(launch)
     assert code != 0 and manifest["status"] == "failed" and "robot_01" in manifest["error"]
     assert (launch.run / "metrics.json").exists() and (launch.run / "trajectory.csv").exists()
-    assert not any(alive(pid) for pid in pids.values())
+    assert not any(fleet.alive(pid) for pid in pids.values())
 
 
 @pytest.mark.slow
-def test_robots_leave_within_2_s_when_the_world_disappears(tmp_path):
-    with Launch(tmp_path / "r", *LONG_RUN) as launch:
+def test_robots_leave_within_2_s_when_the_world_disappears(tmp_path, fleet):
+    with fleet.launch(tmp_path / "r", *fleet.LONG_RUN) as launch:
         pids = launch.wait_started()
         killed = time.monotonic()
         os.kill(pids["world"], signal.SIGKILL)
         robots = [pids[f"robot_0{i}"] for i in range(3)]
-        wait_for(lambda: not any(alive(p) for p in robots), 10, "robots to exit")
+        fleet.wait_for(lambda: not any(fleet.alive(p) for p in robots), 10, "robots to exit")
         elapsed = time.monotonic() - killed
-        code, manifest = finish(launch)
+        code, manifest = fleet.finish(launch)
     assert elapsed < 2.0, elapsed
     assert code != 0 and manifest["status"] == "failed" and "world server killed by SIGKILL" in manifest["error"]
-    [exited] = [e for e in events(launch.run) if e["kind"] == "process_exited" and e["process"] == "world"]
+    [exited] = [e for e in fleet.events(launch.run) if e["kind"] == "process_exited" and e["process"] == "world"]
     assert exited["signal"] == "SIGKILL" and exited["pid"] == pids["world"]
     for i in range(3):
         assert "the world is gone" in (launch.run / "logs" / f"robot_0{i}.log").read_text()
 
 
 @pytest.mark.slow
-def test_realtime_mode_counts_a_late_robots_missed_deadlines(tmp_path):
-    with Launch(tmp_path / "r", "--mode", "realtime", "--rtf", "2", "--seconds", "12",
-                "--set", "world.n_robots=3") as launch:
+def test_realtime_mode_counts_a_late_robots_missed_deadlines(tmp_path, fleet):
+    with fleet.launch(tmp_path / "r", "--mode", "realtime", "--rtf", "2", "--seconds", "12",
+                      "--set", "world.n_robots=3") as launch:
         pids = launch.wait_started()
         os.kill(pids["robot_02"], signal.SIGSTOP)
         time.sleep(0.6)  # the scenario: robot 2 hangs for 0.6 s (shorter than its 1 s lease)
         os.kill(pids["robot_02"], signal.SIGCONT)
-        code, manifest = finish(launch)
+        code, manifest = fleet.finish(launch)
     assert code == 0, launch.proc.stderr
     metrics = json.loads((launch.run / "metrics.json").read_text())
     assert metrics["mode"] == "realtime" and metrics["tick"] == 60
@@ -147,10 +145,10 @@ def _hash(path: Path) -> str:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("topology", ["fc", "mh"])
-def test_the_distributed_run_matches_the_in_process_twin(tmp_path, topology):
+def test_the_distributed_run_matches_the_in_process_twin(tmp_path, topology, zenfleet_cli):
     args = ["--seconds", "40", "--topology", topology, "--seed", "11", "--json"]
-    twin = zenfleet("sim", *args, "--out", str(tmp_path / "sim"))
-    fleet = zenfleet("run", *args, "--quiet", "--out", str(tmp_path / "run"))
+    twin = zenfleet_cli("sim", *args, "--out", str(tmp_path / "sim"))
+    fleet = zenfleet_cli("run", *args, "--quiet", "--out", str(tmp_path / "run"))
     assert twin.returncode == 0 and fleet.returncode == 0, fleet.stderr
     assert _hash(tmp_path / "sim" / "trajectory.csv") == _hash(tmp_path / "run" / "trajectory.csv")
     a, b = json.loads(twin.stdout), json.loads(fleet.stdout)
@@ -160,20 +158,21 @@ def test_the_distributed_run_matches_the_in_process_twin(tmp_path, topology):
 
 
 @pytest.mark.slow
-def test_a_robot_started_by_hand_joins_the_run(tmp_path):
+def test_a_robot_started_by_hand_joins_the_run(tmp_path, fleet, repo):
     """The multi-host workflow on one host: the launcher leaves robot 2 to be started elsewhere."""
     run = tmp_path / "r"
-    with Launch(run, "--seconds", "6", "--set", "world.n_robots=3", "--external", "2") as launch:
-        wait_for(lambda: (run / "zenoh" / "credentials" / "robot_02.json").exists(), 60, "credentials", launch.proc)
-        wait_for(lambda: (run / "logs" / "world.log").exists() and "READY" in (run / "logs" / "world.log").read_text(),
-                  60, "the world", launch.proc)
+    with fleet.launch(run, "--seconds", "6", "--set", "world.n_robots=3", "--external", "2") as launch:
+        fleet.wait_for(lambda: (run / "zenoh" / "credentials" / "robot_02.json").exists(), 60, "credentials",
+                       launch.proc)
+        fleet.wait_for(lambda: (run / "logs" / "world.log").exists()
+                       and "READY" in (run / "logs" / "world.log").read_text(), 60, "the world", launch.proc)
         endpoint = launch.manifest()["router_endpoint"]
         robot = subprocess.Popen(
             [sys.executable, "-m", "zenfleet", "robot", "--id", "2", "--config", str(run / "config.toml"),
              "--credentials", str(run / "zenoh" / "credentials" / "robot_02.json"), "--connect", endpoint],
-            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+            cwd=repo, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
         try:
-            code, manifest = finish(launch)
+            code, manifest = fleet.finish(launch)
             robot.wait(30)
         finally:
             if robot.poll() is None:

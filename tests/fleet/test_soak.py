@@ -6,11 +6,10 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-
-from tests.fleet.fleet_helpers import alive, zenfleet
 
 pytestmark = pytest.mark.slow
 
@@ -32,7 +31,7 @@ def _listening_ports() -> set[int]:
     return ports
 
 
-def _fleet_processes(root: Path) -> list[int]:
+def _fleet_processes(root: Path, alive: Callable[[int], bool]) -> list[int]:
     """Live processes whose command line names a run folder under root."""
     out = []
     for entry in Path("/proc").iterdir():
@@ -55,22 +54,22 @@ def _world_peak_rss_mb(run: Path) -> float:
     raise AssertionError(f"no RESOURCES line in {run / 'logs' / 'world.log'}")
 
 
-def test_twelve_runs_back_to_back_leave_nothing_behind(tmp_path):
+def test_twelve_runs_back_to_back_leave_nothing_behind(tmp_path, fleet, zenfleet_cli):
     tmp = Path(tempfile.gettempdir())
     temp_before = set(os.listdir(tmp))
     rss, ports = [], []
     for k in range(RUNS):
         run = tmp_path / f"run{k:02d}"
-        out = zenfleet("run", "--seconds", "2", "--seed", str(k), "--set", "world.n_robots=3", "--quiet",
-                       "--no-figures", "--out", str(run), timeout=120)
+        out = zenfleet_cli("run", "--seconds", "2", "--seed", str(k), "--set", "world.n_robots=3", "--quiet",
+                           "--no-figures", "--out", str(run), timeout=120)
         assert out.returncode == 0, out.stderr
         manifest = json.loads((run / "manifest.json").read_text())
         assert manifest["status"] == "completed"
-        assert not any(alive(p["pid"]) for p in manifest["all_processes"]), f"run {k} left a process"
+        assert not any(fleet.alive(p["pid"]) for p in manifest["all_processes"]), f"run {k} left a process"
         port = int(manifest["router_endpoint"].rsplit(":", 1)[1])
         ports.append(port)
         rss.append(_world_peak_rss_mb(run))
-    assert _fleet_processes(tmp_path) == []
+    assert _fleet_processes(tmp_path, fleet.alive) == []
     assert not set(ports) & _listening_ports(), "a router port is still listening"
     # Temporary files: nothing new in the system's temporary folder but pytest's own (tmp_path lives there).
     new = {name for name in set(os.listdir(tmp)) - temp_before if not name.startswith("pytest-of-")}

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import subprocess
-import sys
 import threading
 from pathlib import Path
 
@@ -13,24 +11,20 @@ import pytest
 from cryptography import x509
 from cryptography.hazmat.primitives import serialization
 
-from tests.fleet.test_acl_security import K, assert_matrix, comm_matrix, topology
-from tests.fleet.zenoh_helpers import Inbox, acl_router, settle, until_linked
 from zenfleet.comm import keys
 from zenfleet.comm.acl import robot_subject
 from zenfleet.comm.certs import create_authority, issue
 from zenfleet.comm.zenoh_session import Bus, client_config
 
-REPO = Path(__file__).resolve().parents[2]
-
 
 @pytest.mark.parametrize("name", ["ring", "mh"])
-def test_tls_deliveries_match_the_adjacency_exactly(name, tmp_path):
-    a = topology(name).adjacency
-    with acl_router(f"tls-{name}", a, tmp_path, auth="tls") as r:
+def test_tls_deliveries_match_the_adjacency_exactly(name, tmp_path, zenoh, acl_check):
+    a = acl_check.topology(name).adjacency
+    with zenoh.router(f"tls-{name}", a, tmp_path, auth="tls") as r:
         assert r.endpoint.startswith("tls/")
-        data, everything = comm_matrix(r, a)
+        data, everything = acl_check.comm_matrix(r, a)
         assert r.proc.poll() is None
-    assert_matrix(data, everything, a)
+    acl_check.assert_matrix(data, everything, a)
 
 
 def _open(endpoint: str, tls: dict, timeout_s: float = 10.0):
@@ -54,13 +48,13 @@ def _pems(folder: Path, subject: str, ca_from: Path | None = None) -> dict:
             "cert_pem": (folder / f"{subject}.pem").read_text(), "key_pem": (folder / f"{subject}.key").read_text()}
 
 
-def test_certificates_of_another_authority_or_name_move_nothing(tmp_path):
-    a = topology("ring").adjacency
-    with acl_router("tls-bad", a, tmp_path, auth="tls") as r:
+def test_certificates_of_another_authority_or_name_move_nothing(tmp_path, zenoh, acl_check):
+    a = acl_check.topology("ring").adjacency
+    with zenoh.router("tls-bad", a, tmp_path, auth="tls") as r:
         run = r.run
         rx = r.bus(robot_subject(2))  # robot 2 hears robot 1
         rx.subscribe(keys.comm(run, 1))
-        box = Inbox(rx)
+        box = zenoh.Inbox(rx)
         # 1. a certificate named robot_01 from another authority: refused at the handshake
         key, ca = create_authority(tmp_path / "evil", "evil")
         issue(tmp_path / "evil", "evil", "robot_01", key, ca)
@@ -79,13 +73,13 @@ def test_certificates_of_another_authority_or_name_move_nothing(tmp_path):
         if kind == "bus":
             r.track(stranger)
             stranger.subscribe(keys.comm(run, 2))
-            for _ in range(K):
+            for _ in range(acl_check.K):
                 stranger.put(keys.comm(run, 1), b"intruder")
-            settle([box, Inbox(stranger)])
-            assert not Inbox(stranger).messages
+            zenoh.settle([box, zenoh.Inbox(stranger)])
+            assert not zenoh.Inbox(stranger).messages
         genuine = r.bus(robot_subject(1))
-        until_linked([(box, keys.comm(run, 1), lambda p: genuine.put(keys.comm(run, 1), p))])
-        settle([box])
+        zenoh.until_linked([(box, keys.comm(run, 1), lambda p: genuine.put(keys.comm(run, 1), p))])
+        zenoh.settle([box])
         assert not [m for m in box.messages if m.payload == b"intruder"]
         assert r.proc.poll() is None
 
@@ -100,19 +94,14 @@ def why(run: Path) -> str:
     return f"{m.get('status')}: {m.get('error')}; logs {logs}"
 
 
-def zenfleet(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "zenfleet", *args], capture_output=True, text=True, cwd=REPO,
-                          timeout=300)
-
-
 def _hash(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def test_a_tls_run_is_the_tcp_run(tmp_path):
+def test_a_tls_run_is_the_tcp_run(tmp_path, zenfleet_cli):
     args = ["--seconds", "6", "--topology", "ring", "--seed", "5", "--json", "--quiet", "--no-figures"]
-    tcp = zenfleet("run", *args, "--out", str(tmp_path / "tcp"))
-    tls = zenfleet("run", *args, "--transport", "tls", "--out", str(tmp_path / "tls"))
+    tcp = zenfleet_cli("run", *args, "--out", str(tmp_path / "tcp"))
+    tls = zenfleet_cli("run", *args, "--transport", "tls", "--out", str(tmp_path / "tls"))
     assert tcp.returncode == 0, why(tmp_path / "tcp")
     assert tls.returncode == 0, why(tmp_path / "tls")
     assert _hash(tmp_path / "tcp" / "trajectory.csv") == _hash(tmp_path / "tls" / "trajectory.csv")
@@ -126,21 +115,21 @@ def test_a_tls_run_is_the_tcp_run(tmp_path):
     assert not (tmp_path / "tls" / "zenoh" / "passwords.txt").exists()
 
 
-def test_bad_transport_options_fail_before_anything_starts(tmp_path):
+def test_bad_transport_options_fail_before_anything_starts(tmp_path, zenfleet_cli):
     for args, text in ((["--transport", "tcp", "--tls-host", "10.0.0.1"], "need --transport tls"),
                        (["--transport", "tls", "--listen", "tcp/127.0.0.1:7999"], "does not use --transport tls"),
                        (["--transport", "tls", "--certs", str(tmp_path / "none")], "lacks ca.pem")):
         out = tmp_path / "r"
-        done = zenfleet("run", *args, "--seconds", "2", "--out", str(out))
+        done = zenfleet_cli("run", *args, "--seconds", "2", "--out", str(out))
         assert done.returncode == 2 and text in done.stderr, done.stderr
         assert not out.exists()
 
 
-def test_zenfleet_certs_then_run_with_them(tmp_path):
-    made = zenfleet("certs", "--out", str(tmp_path / "lab"), "--robots", "3", "--router-host", "10.0.0.5")
+def test_zenfleet_certs_then_run_with_them(tmp_path, zenfleet_cli):
+    made = zenfleet_cli("certs", "--out", str(tmp_path / "lab"), "--robots", "3", "--router-host", "10.0.0.5")
     assert made.returncode == 0, made.stderr
-    assert zenfleet("certs", "--out", str(tmp_path / "lab")).returncode == 2  # never overwrites
-    done = zenfleet("run", "--transport", "tls", "--certs", str(tmp_path / "lab"), "--set", "world.n_robots=3",
-                    "--seconds", "2", "--out", str(tmp_path / "r"), "--json", "--quiet", "--no-figures")
+    assert zenfleet_cli("certs", "--out", str(tmp_path / "lab")).returncode == 2  # never overwrites
+    done = zenfleet_cli("run", "--transport", "tls", "--certs", str(tmp_path / "lab"), "--set", "world.n_robots=3",
+                        "--seconds", "2", "--out", str(tmp_path / "r"), "--json", "--quiet", "--no-figures")
     assert done.returncode == 0, why(tmp_path / "r")
     assert (tmp_path / "r" / "zenoh" / "tls" / "ca.pem").read_bytes() == (tmp_path / "lab" / "ca.pem").read_bytes()

@@ -1,5 +1,5 @@
 """Rollout workers: the fleets split over train.workers streams in one process, and the same workers as Ray actors
-on a real local cluster give the same weights (K = 1 on Ray = the local trainer; K = 2 on Ray = K = 2 here)."""
+on a real local cluster give the same weights (K = 2 actors on Ray = K = 2 workers here)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from zenfleet.config import ConfigError, load_config
 from zenfleet.policy.checkpoint import load_checkpoint
@@ -37,14 +38,22 @@ def same(a: dict, b: dict) -> bool:
     return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
 
 
-def test_two_workers_split_the_fleets_each_with_its_own_stream(tmp_path):
-    one, two = tmp_path / "one", tmp_path / "two"
-    for path, workers in ((one, 1), (two, 2)):
+@pytest.fixture(scope="module")
+def local_runs(tmp_path_factory) -> dict[int, tuple[Path, dict]]:
+    """TINY trained here with 1 and with 2 rollout workers (in this process): each run's folder and result."""
+    runs = {}
+    for workers in (1, 2):
+        path = tmp_path_factory.mktemp(f"local{workers}")
         cfg = load_config(None, [*TINY, f"train.workers={workers}"])
         with RunRecord("train", cfg, ["train"], path=path) as record:
             trainer = Trainer(cfg, record, progress=False)
             assert [len(c.env.alive) for c in trainer.collector.parts] == [2 // workers] * workers
-            trainer.train()
+            runs[workers] = path, trainer.train()
+    return runs
+
+
+def test_two_workers_split_the_fleets_each_with_its_own_stream(local_runs):
+    (one, _), (two, _) = local_runs[1], local_runs[2]
     assert not same(weights(one), weights(two))  # worker 1 plays other episodes than fleet 1 of one worker
     import torch
 
@@ -58,16 +67,13 @@ def test_two_workers_split_the_fleets_each_with_its_own_stream(tmp_path):
         raise AssertionError("3 workers cannot share 2 fleets")
 
 
-def test_workers_on_a_ray_cluster_train_the_local_weights(tmp_path, ray_cluster_factory):
+def test_workers_on_a_ray_cluster_train_the_local_weights(tmp_path, ray_cluster_factory, local_runs):
+    # One worker on Ray takes the same path (RayCollectors) as two, so two actors, one per node, stand for both.
     cluster = ray_cluster_factory((1, 1))
-    local_1 = train(tmp_path / "l1")
-    ray_1 = train(tmp_path / "r1", "--cluster", cluster.address, env=cluster.env)
-    assert same(weights(tmp_path / "l1"), weights(tmp_path / "r1")), "one worker on Ray = the local trainer"
-    assert ray_1["final_eval"] == local_1["final_eval"]
-    train(tmp_path / "l2", "--workers", "2")
-    train(tmp_path / "r2", "--workers", "2", "--cluster", cluster.address, env=cluster.env)
-    assert same(weights(tmp_path / "l2"), weights(tmp_path / "r2")), "two actors = two workers in one process"
-    assert not same(weights(tmp_path / "l1"), weights(tmp_path / "l2"))
+    on_ray = train(tmp_path / "r2", "--workers", "2", "--cluster", cluster.address, env=cluster.env)
+    here, result = local_runs[2]
+    assert same(weights(here), weights(tmp_path / "r2")), "two actors = two workers in one process"
+    assert on_ray["final_eval"] == result["final_eval"]
 
 
 def test_a_cluster_too_small_for_the_workers_fails_before_the_run_folder(tmp_path, ray_cluster_factory):

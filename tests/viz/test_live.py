@@ -12,7 +12,6 @@ from pathlib import Path
 
 import pytest
 
-from tests.viz.conftest import REPO, headless_env, kill_group, wait_for, zenfleet
 from zenfleet.proc import free_port
 from zenfleet.viz.recorder import CLOSE_S, RobotRecorder
 from zenfleet.viz.rrd import grpc_url
@@ -51,8 +50,8 @@ print(f"CLOSED {time.perf_counter() - start:.3f}", flush=True)
 
 
 @pytest.mark.parametrize("fate", [signal.SIGKILL, signal.SIGSTOP], ids=["killed", "frozen"])
-def test_a_recorder_never_waits_for_a_viewer_that_died_or_froze(rerun_hub, fate):
-    child = subprocess.Popen([sys.executable, "-c", STREAMER, rerun_hub.url], cwd=REPO, stdin=subprocess.PIPE,
+def test_a_recorder_never_waits_for_a_viewer_that_died_or_froze(rerun_hub, fate, repo, stop_group):
+    child = subprocess.Popen([sys.executable, "-c", STREAMER, rerun_hub.url], cwd=repo, stdin=subprocess.PIPE,
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         assert child.stdout.readline().strip() == "STREAMING", child.stderr.read()
@@ -61,7 +60,7 @@ def test_a_recorder_never_waits_for_a_viewer_that_died_or_froze(rerun_hub, fate)
         child.stdin.flush()
         out, err = child.communicate(timeout=CLOSE_S + 60)  # exits: rerun's own exit hook would wait forever
     finally:
-        kill_group(child)
+        stop_group(child)
     assert child.returncode == 0, err[-2000:]
     lines = dict(line.split(" ", 1) for line in out.splitlines())
     assert float(lines["WORST"]) < 1.0, out  # a tick's logging never waits for the viewer
@@ -96,18 +95,18 @@ def _no_fleet(run: Path) -> None:
 
 
 @pytest.mark.parametrize("command", ["run", "sim"])
-def test_spawn_without_a_display_is_an_error_before_the_fleet_starts(tmp_path, command):
+def test_spawn_without_a_display_is_an_error_before_the_fleet_starts(tmp_path, command, zenfleet_cli, headless):
     run = tmp_path / "r"
-    out = zenfleet(command, *SHORT[:4], "--viz", "spawn", "--out", str(run), env=headless_env(), timeout=120)
+    out = zenfleet_cli(command, *SHORT[:4], "--viz", "spawn", "--out", str(run), env=headless.env(), timeout=120)
     assert out.returncode == 2, out.stderr[-2000:]
     _one_clear_line(out.stderr, command, "--viz spawn: no display")
     assert "--viz save" in out.stderr
     _no_fleet(run)
 
 
-def test_connect_to_nothing_is_an_error_before_the_fleet_starts(tmp_path):
+def test_connect_to_nothing_is_an_error_before_the_fleet_starts(tmp_path, zenfleet_cli):
     run, url = tmp_path / "r", grpc_url(free_port())
-    out = zenfleet("run", *SHORT, "--viz", "connect", url, "--out", str(run), timeout=120)
+    out = zenfleet_cli("run", *SHORT, "--viz", "connect", url, "--out", str(run), timeout=120)
     assert out.returncode == 2, out.stderr[-2000:]
     _one_clear_line(out.stderr, "run", f"--viz connect: nothing listens at {url}")
     _no_fleet(run)
@@ -123,18 +122,18 @@ def _tick_reached(run: Path, tick: int) -> bool:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("fate", [signal.SIGKILL, signal.SIGSTOP], ids=["killed", "frozen"])
-def test_a_viewer_lost_mid_run_costs_frames_not_ticks(rerun_hub, tmp_path, fate):
+def test_a_viewer_lost_mid_run_costs_frames_not_ticks(rerun_hub, tmp_path, fate, repo, wait_for, stop_group):
     run = tmp_path / "r"
     # Real time, so that the run is still going when the viewer goes (30 ticks of 0.2 s).
     launcher = subprocess.Popen([sys.executable, "-m", "zenfleet", "run", *SHORT, "--set", 'fleet.mode="realtime"',
-                                 "--viz", "connect", rerun_hub.url, "--out", str(run)], cwd=REPO,
+                                 "--viz", "connect", rerun_hub.url, "--out", str(run)], cwd=repo,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         wait_for(lambda: _tick_reached(run, 5), 90, "tick 5", launcher)
         os.killpg(rerun_hub.proc.pid, fate)
         out, err = launcher.communicate(timeout=120)
     finally:
-        kill_group(launcher)
+        stop_group(launcher)
         manifest = json.loads((run / "manifest.json").read_text()) if (run / "manifest.json").exists() else {}
         for pid in manifest.get("processes", {}).values():  # each child leads its own process group
             try:

@@ -9,7 +9,6 @@ import sys
 import numpy as np
 import pytest
 
-from tests.viz.conftest import REPO, zenfleet
 from zenfleet.viz.rrd import read_recording, rerun_binary
 from zenfleet.viz.view import renderer_missing
 
@@ -37,9 +36,9 @@ def _texts(reader, entity: str = "/events") -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def twin_run(tmp_path_factory):
+def twin_run(tmp_path_factory, zenfleet_cli):
     run = tmp_path_factory.mktemp("viz") / "sim"
-    out = zenfleet("sim", "--seconds", "10", "--viz", "save", "--out", str(run), "--set", FAULTS)
+    out = zenfleet_cli("sim", "--seconds", "10", "--viz", "save", "--out", str(run), "--set", FAULTS)
     assert out.returncode == 0, out.stderr
     return run
 
@@ -69,7 +68,7 @@ def test_figures_are_written_and_not_blank(twin_run):
         assert img.shape[0] > 300 and img.shape[1] > 300 and img.std() > 0.05, name
 
 
-def test_a_screenshot_of_the_recording_is_not_blank(twin_run, tmp_path):
+def test_a_screenshot_of_the_recording_is_not_blank(twin_run, tmp_path, repo):
     reason = renderer_missing()
     if reason:
         pytest.skip(f"the headless viewer cannot draw here: {reason}")
@@ -77,7 +76,7 @@ def test_a_screenshot_of_the_recording_is_not_blank(twin_run, tmp_path):
 
     png = tmp_path / "shot.png"
     out = subprocess.run([sys.executable, "-m", "zenfleet", "view", str(twin_run), "--screenshot", str(png),
-                          "--tick", "40"], capture_output=True, text=True, cwd=REPO, timeout=180)
+                          "--tick", "40"], capture_output=True, text=True, cwd=repo, timeout=180)
     assert out.returncode == 0, out.stderr[-2000:]
     img = mpimg.imread(png)
     assert img.shape[:2] == (1080, 1920)
@@ -86,12 +85,12 @@ def test_a_screenshot_of_the_recording_is_not_blank(twin_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_a_fleet_run_leaves_one_recording_from_every_process(tmp_path):
+def test_a_fleet_run_leaves_one_recording_from_every_process(tmp_path, zenfleet_cli):
     run = tmp_path / "fleet"
     schedule = ('faults.schedule=[{tick = 10, action = "cut", target = "1-3"}, '
                 '{tick = 20, action = "kill", target = "2"}]')
-    out = zenfleet("run", "--seconds", "6", "--viz", "save", "--out", str(run), "--quiet", "--json",
-                   "--set", "world.n_robots=4", "--set", schedule)
+    out = zenfleet_cli("run", "--seconds", "6", "--viz", "save", "--out", str(run), "--quiet", "--json",
+                       "--set", "world.n_robots=4", "--set", schedule)
     assert out.returncode == 0, out.stderr
     assert not (run / "viz").exists()  # the per-process parts were merged away
     reader = read_recording(run / "recording.rrd")
@@ -106,7 +105,7 @@ def test_a_fleet_run_leaves_one_recording_from_every_process(tmp_path):
 
 
 @pytest.mark.slow
-def test_connect_streams_to_a_running_hub(tmp_path):
+def test_connect_streams_to_a_running_hub(tmp_path, zenfleet_cli):
     from zenfleet.proc import free_port
     from zenfleet.viz.rrd import grpc_url, stop, wait_listening
 
@@ -117,8 +116,8 @@ def test_connect_streams_to_a_running_hub(tmp_path):
                            start_new_session=True)
     try:
         assert wait_listening(hub, port, 60) is None  # --viz connect checks that something listens
-        out = zenfleet("sim", "--seconds", "4", "--viz", "connect", grpc_url(port), "--out", str(tmp_path / "r"),
-                       "--no-figures")
+        out = zenfleet_cli("sim", "--seconds", "4", "--viz", "connect", grpc_url(port), "--out", str(tmp_path / "r"),
+                           "--no-figures")
         assert out.returncode == 0, out.stderr
     finally:
         stop(hub)
@@ -127,10 +126,10 @@ def test_connect_streams_to_a_running_hub(tmp_path):
     assert not (tmp_path / "r" / "recording.rrd").exists()
 
 
-def test_bad_viz_options_fail_naming_the_key(tmp_path):
-    out = zenfleet("sim", "--viz", "connect", "--runs-dir", str(tmp_path))
+def test_bad_viz_options_fail_naming_the_key(tmp_path, zenfleet_cli):
+    out = zenfleet_cli("sim", "--viz", "connect", "--runs-dir", str(tmp_path))
     assert out.returncode == 2 and "viz.url" in out.stderr and out.stderr.count("\n") == 1
-    out = zenfleet("sim", "--viz", "hologram", "--runs-dir", str(tmp_path))
+    out = zenfleet_cli("sim", "--viz", "hologram", "--runs-dir", str(tmp_path))
     assert out.returncode == 2 and "viz.mode" in out.stderr and "hologram" in out.stderr
     assert shutil.which(rerun_binary())
 

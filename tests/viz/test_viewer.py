@@ -9,7 +9,6 @@ import sys
 
 import pytest
 
-from tests.viz.conftest import NO_DISPLAY, headless_env, kill_group, tiny_recording, zenfleet
 from zenfleet.config import load_config
 from zenfleet.proc import free_port
 from zenfleet.viz import rrd
@@ -47,12 +46,12 @@ def test_the_vulkan_driver_search_finds_manifests_where_the_loader_looks(tmp_pat
 
 
 @LINUX
-def test_a_screenshot_without_a_vulkan_driver_is_a_one_line_error(tmp_path):
+def test_a_screenshot_without_a_vulkan_driver_is_a_one_line_error(tmp_path, tiny_recording, headless, zenfleet_cli):
     rec = tiny_recording(tmp_path / "tiny.rrd")
     (tmp_path / "empty").mkdir()
     png = tmp_path / "shot.png"
-    env = headless_env(VK_DRIVER_FILES=str(tmp_path / "empty"))
-    out = zenfleet("view", str(rec), "--screenshot", str(png), env=env, timeout=60)
+    env = headless.env(VK_DRIVER_FILES=str(tmp_path / "empty"))
+    out = zenfleet_cli("view", str(rec), "--screenshot", str(png), env=env, timeout=60)
     assert out.returncode == 1
     assert out.stderr.startswith("zenfleet view: --screenshot: no Vulkan driver") and out.stderr.count("\n") == 1
     assert "mesa-vulkan-drivers" in out.stderr and not png.exists()
@@ -70,7 +69,8 @@ def test_a_screenshot_without_a_vulkan_driver_is_a_one_line_error(tmp_path):
     (["nowhere"], "--viz save"),
     (["config.toml"], "not a Rerun recording"),
 ])
-def test_bad_view_arguments_exit_2_with_one_line_naming_them(tmp_path, monkeypatch, capsys, args, named):
+def test_bad_view_arguments_exit_2_with_one_line_naming_them(tmp_path, monkeypatch, capsys, args, named,
+                                                             tiny_recording):
     monkeypatch.chdir(tmp_path)
     tiny_recording(tmp_path / "RUN" / "recording.rrd")
     (tmp_path / "config.toml").write_text("")
@@ -80,8 +80,8 @@ def test_bad_view_arguments_exit_2_with_one_line_naming_them(tmp_path, monkeypat
 
 
 @LINUX
-def test_view_without_a_display_points_to_the_web_viewer(tmp_path, monkeypatch, capsys):
-    for key in NO_DISPLAY:
+def test_view_without_a_display_points_to_the_web_viewer(tmp_path, monkeypatch, capsys, headless, tiny_recording):
+    for key in headless.NO_DISPLAY:
         monkeypatch.delenv(key, raising=False)
     assert view_main([str(tiny_recording(tmp_path / "tiny.rrd"))]) == 1
     err = capsys.readouterr().err
@@ -89,9 +89,9 @@ def test_view_without_a_display_points_to_the_web_viewer(tmp_path, monkeypatch, 
 
 
 @LINUX
-def test_spawn_needs_a_display_and_says_so_before_starting_anything(tmp_path, monkeypatch):
+def test_spawn_needs_a_display_and_says_so_before_starting_anything(tmp_path, monkeypatch, headless):
     cfg = load_config(None, ['viz.mode="spawn"'])
-    for key in NO_DISPLAY:
+    for key in headless.NO_DISPLAY:
         monkeypatch.delenv(key, raising=False)
     with pytest.raises(ViewerUnavailable, match=r"^--viz spawn: no display .*--viz save"):
         VizPlan.check(cfg)
@@ -116,12 +116,12 @@ def test_connect_to_an_address_where_nothing_listens_fails_naming_it():
         assert str(err.value).startswith(f"--viz connect: '{bad}'") and why in str(err.value)
 
 
-def test_connect_to_a_live_hub_passes_and_a_hub_gone_after_is_reported(rerun_hub, tmp_path, capsys):
+def test_connect_to_a_live_hub_passes_and_a_hub_gone_after_is_reported(rerun_hub, tmp_path, capsys, stop_group):
     plan = VizPlan(load_config(None, ['viz.mode="connect"', f'viz.url="{rerun_hub.url}"']), tmp_path)
     plan.start()
     assert plan.started and plan.cli_args("robot_00") == ["--viz-url", rerun_hub.url]
     assert plan.finish() is None and plan.lost is None
-    kill_group(rerun_hub.proc)
+    stop_group(rerun_hub.proc)
     plan.finish()
     assert plan.lost == f"the Rerun viewer at {rerun_hub.url} went away"
     assert "during the run: the frames after that were dropped" in capsys.readouterr().err
@@ -142,12 +142,12 @@ def test_serve_starts_a_hub_and_waits_until_it_listens(tmp_path, capsys):
         rrd.stop(plan.proc)
 
 
-def test_a_viewer_that_exits_at_start_is_reported_with_its_last_words(tmp_path):
+def test_a_viewer_that_exits_at_start_is_reported_with_its_last_words(tmp_path, stop_group):
     log = tmp_path / "rerun.log"
     proc = rrd.start_logged([rrd.rerun_binary(), "--no-such-option"], log)
     try:
         why = rrd.wait_listening(proc, free_port(), 60)
     finally:
-        kill_group(proc)
+        stop_group(proc)
     assert why == "it exited at start (exit 2)"
     assert rrd.last_words(log) == "error: unexpected argument '--no-such-option' found"
