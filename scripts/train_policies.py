@@ -9,11 +9,11 @@ configs/grids/paper.toml`).
 Usage: python scripts/train_policies.py [--steps 200000] [--eval-every 100000] [--only mh_h128] [--skip-fleet]
        [--init bc|fresh] [--out policies]
 
-`--scale` instead trains MH at every H of the scale sweep (configs/grids/scale.toml, 32-4096) with a reduced
-budget (default 8000 env steps, half that above H = 1024: a PPO update at H = 4096 takes ~2 min here) into
-policies/scale/, then plays
-the scale grid in the in-process twin (runs/grids/scale). The large checkpoints are not committed (134 MB at
-H = 4096); the seeds make them reproducible.
+`--scale` instead trains MH at every H of the scale sweep (configs/grids/scale.toml, 32-4096) into
+<out>/scale/, with one reduced budget for every size (SCALE: what fits H = 4096 on a 2-core machine in about an
+hour, where the fit runs at ~650 robot steps/s), then plays the scale grid in the in-process twin
+(runs/policies/grid-scale). The large checkpoints are not committed (134 MB at H = 4096); the seeds make them
+reproducible.
 """
 
 from __future__ import annotations
@@ -34,6 +34,8 @@ from zenfleet.experiments.spec import load_grid  # noqa: E402  # the script runs
 TOPOLOGIES = ("fc", "ring", "sw", "mh")
 HIDDEN = (32, 128, 512)
 FLEET_SEEDS = (2000, 2001, 2002, 2003, 2004)
+# The scale sweep's budget, the same at every H (a smaller clone and 16 000 env steps of PPO, not 200 000)
+SCALE = {"steps": 16_000, "bc_episodes": 16, "bc_epochs": 5}
 
 
 def zenfleet(*args: str, log=None) -> subprocess.CompletedProcess:
@@ -42,7 +44,9 @@ def zenfleet(*args: str, log=None) -> subprocess.CompletedProcess:
 
 
 def train(name: str, topology: str, hidden: int, steps: int, eval_every: int, runs: Path, out: Path,
-          init: str = "fresh") -> dict:
+          init: str = "fresh", sets: tuple[str, ...] = ()) -> dict:
+    """One condition's `zenfleet train` (resumed if it stopped), its files copied to `out`; `sets` are dotted
+    overrides of a fresh run."""
     run = runs / name
     manifest = run / "manifest.json"
     status = json.loads(manifest.read_text())["status"] if manifest.is_file() else None
@@ -53,7 +57,7 @@ def train(name: str, topology: str, hidden: int, steps: int, eval_every: int, ru
         every = ["--set", f"train.eval_every_steps={eval_every}", "--set", f"train.checkpoint_every_steps={eval_every}"]
         args = (["train", "--resume", str(run), "--steps", str(steps)] if resume else
                 ["train", "--topology", topology, "--hidden", str(hidden), "--steps", str(steps), "--out", str(run),
-                 "--init", init, *every])
+                 "--init", init, *every, *(a for o in sets for a in ("--set", o))])
         if status is not None and not (run / "train_state.pt").is_file():
             shutil.rmtree(run)  # died before its first checkpoint: start over
         run.parent.mkdir(parents=True, exist_ok=True)
@@ -144,7 +148,8 @@ def fleet_eval(grid_dir: Path, mode: str = "fleet") -> dict[str, list[dict]]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--steps", type=int, help="env steps per condition (default 200000; 8000 with --scale)")
+    parser.add_argument("--steps", type=int, help="env steps per condition (default 200000; with --scale "
+                        f"{SCALE['steps']})")
     parser.add_argument("--eval-every", type=int, help="default 100000; with --scale only at the end")
     parser.add_argument("--init", choices=("bc", "fresh"), default="bc", help="what PPO starts from (default: "
                         "a clone of the scripted baseline)")
@@ -157,7 +162,7 @@ def main() -> int:
     parser.add_argument("--runs", default="runs/policies")
     args = parser.parse_args()
     if args.scale:
-        return scale(args.steps or 8000, REPO / args.runs / "scale", REPO / "policies" / "scale")
+        return scale(args.steps or SCALE["steps"], REPO / args.runs / "scale", REPO / args.out / "scale", args.init)
     args.steps, args.eval_every = args.steps or 200_000, args.eval_every or 100_000
     out, runs = REPO / args.out, REPO / args.runs
     out.mkdir(exist_ok=True)
@@ -204,22 +209,24 @@ def main() -> int:
     return 0
 
 
-def scale(steps: int, runs: Path, out: Path) -> int:
-    """MH at every H of the scale sweep with one budget, then the sweep itself in the twin."""
+def scale(steps: int, runs: Path, out: Path, init: str) -> int:
+    """MH at every H of the scale sweep with one budget (SCALE), then the sweep itself in the twin."""
     grid_file = REPO / "configs" / "grids" / "scale.toml"
     hidden = load_grid(grid_file).hidden
     out.mkdir(parents=True, exist_ok=True)
     runs.mkdir(parents=True, exist_ok=True)
-    summary = {"budget": {"env_steps_per_condition": steps, "env_steps_above_h1024": steps // 2,
-                          "paper_env_steps": 2_000_000, "topology": "mh"}, "conditions": {}}
+    sets = (f"train.bc_episodes={SCALE['bc_episodes']}", f"train.bc_epochs={SCALE['bc_epochs']}")
+    summary = {"budget": {"env_steps_per_condition": steps, "init": init, "bc_episodes": SCALE["bc_episodes"],
+                          "bc_epochs": SCALE["bc_epochs"], "paper_env_steps": 2_000_000, "topology": "mh"},
+               "conditions": {}}
     for h in hidden:
         started = time.time()
-        budget = steps if h <= 1024 else steps // 2  # an update at H = 4096 costs ~2 min here
-        trained = train(f"mh_h{h}", "mh", h, budget, budget, runs, out)
-        summary["conditions"][f"mh_h{h}"] = {"hidden": h, "env_steps": budget, "training": trained,
+        trained = train(f"mh_h{h}", "mh", h, steps, steps, runs, out, init, sets if init == "bc" else ())
+        summary["conditions"][f"mh_h{h}"] = {"hidden": h, "env_steps": steps, "training": trained,
                                             "script_wall_s": round(time.time() - started, 1)}
         (out / "training.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(run_grid(grid_file, REPO / "runs" / "grids" / "scale"))
+    policy = (out / "mh_h{hidden}.npz").relative_to(REPO)
+    print(run_grid(grid_file, runs.parent / "grid-scale", "--set", f'policy="{policy}"'))
     return 0
 
 
