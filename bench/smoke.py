@@ -1,6 +1,6 @@
 """Benchmark smoke check: every bench/*.py --quick exits 0 and prints one JSON object with the keys it declares.
 
-Usage: python bench/smoke.py [--timeout 120] [--dir bench] [SCRIPT ...]; exits 1 if any script failed.
+Usage: python bench/smoke.py [--timeout 120] [--jobs 2] [--dir bench] [SCRIPT ...]; exits 1 if any script failed.
 """
 
 # A bench script declares its keys in a module-level literal `KEYS = ("key", ...)`, read here without importing
@@ -18,12 +18,18 @@ import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 from typing import IO
 
 HERE = Path(__file__).resolve().parent
 GRACE_S = 20.0  # for a fleet launcher to stop its fleet after Ctrl-C
 STDERR_TAIL_LINES = 20
+# The bench runs under this: SIGINT back to Python's handler, since a shell that starts the checker in the
+# background ignores it, the bench would inherit that, and a Ctrl-C from stop() would then do nothing. (Not a
+# preexec_fn: those are unsafe where threads start processes, and --jobs does.)
+LAUNCH = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+          "sys.argv = sys.argv[1:]; runpy.run_path(sys.argv[0], run_name='__main__')")
 
 
 def declared_keys(script: Path) -> tuple[str, ...] | None:
@@ -91,11 +97,8 @@ def check(script: Path, timeout_s: float) -> str | None:
     # Its own process group, so that a timeout can stop the bench and everything it started; output to files,
     # not pipes, which a process left behind would hold open.
     with tempfile.TemporaryFile("w+") as out_f, tempfile.TemporaryFile("w+") as err_f:
-        # SIGINT back to its default: a shell that starts this in the background ignores it, the bench would
-        # inherit that, and a Ctrl-C from stop() would then do nothing.
-        proc = subprocess.Popen([sys.executable, str(script), "--quick"], cwd=script.parent.parent,
-                                stdout=out_f, stderr=err_f, start_new_session=True,
-                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        proc = subprocess.Popen([sys.executable, "-c", LAUNCH, str(script), "--quick"], cwd=script.parent.parent,
+                                stdout=out_f, stderr=err_f, start_new_session=True)
         try:
             proc.wait(timeout_s)
             problem = None
@@ -135,24 +138,34 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("names", nargs="*", help="only these scripts (default: all)")
     parser.add_argument("--dir", type=Path, default=HERE, help="the bench folder")
     parser.add_argument("--timeout", type=float, default=120.0, help="seconds per script")
+    parser.add_argument("--jobs", type=int, default=2, help="scripts at once (a quick bench mostly waits on "
+                        "processes starting)")
     args = parser.parse_args(argv)
+    if args.jobs < 1:
+        parser.error(f"--jobs must be at least 1, not {args.jobs}")
     todo = scripts(args.dir)
     if args.names:
         todo = [p for p in todo if p.name in args.names or p.stem in args.names]
     if not todo:
         print(f"bench-smoke: no bench scripts in {args.dir} (matching {args.names})", file=sys.stderr)
         return 1
+
+    def timed(script: Path) -> tuple[str | None, float]:
+        t0 = time.perf_counter()
+        return check(script, args.timeout), time.perf_counter() - t0
+
     failed = 0
     started = time.perf_counter()
-    for script in todo:
-        t0 = time.perf_counter()
-        problem = check(script, args.timeout)
-        wall = time.perf_counter() - t0
-        if problem is None:
-            print(f"bench-smoke: {script.name}: ok ({wall:.1f} s)", flush=True)
-        else:
-            failed += 1
-            print(f"bench-smoke: {script.name}: FAILED: {problem} ({wall:.1f} s)", file=sys.stderr, flush=True)
+    with ThreadPoolExecutor(args.jobs) as pool:
+        futures = {pool.submit(timed, script): script for script in todo}
+        for future in as_completed(futures):  # told as each finishes
+            script, (problem, wall) = futures[future], future.result()
+            if problem is None:
+                print(f"bench-smoke: {script.name}: ok ({wall:.1f} s)", flush=True)
+            else:
+                failed += 1
+                print(f"bench-smoke: {script.name}: FAILED: {problem} ({wall:.1f} s)", file=sys.stderr,
+                      flush=True)
     print(f"bench-smoke: {len(todo) - failed}/{len(todo)} passed in {time.perf_counter() - started:.1f} s",
           file=sys.stderr if failed else sys.stdout)
     return 1 if failed else 0

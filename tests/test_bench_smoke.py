@@ -109,6 +109,26 @@ def test_main_fails_naming_the_script_and_key(smoke, tmp_path, capsys):
     assert smoke.main(["--dir", str(tmp_path / "nothing")]) == 1
 
 
+def test_jobs_run_benches_at_once(smoke, tmp_path, capsys):
+    """--jobs 2: each of two benches says it started and waits for the other to have started too (one after the
+    other, the first would give up and fail)."""
+    bench = tmp_path / "bench"
+    meet = ('import json, pathlib, sys, time\nKEYS = ("a",)\nme, other = sys.argv[0], {"one": "two", "two": "one"}\n'
+            'here = pathlib.Path(me).parent\nname = pathlib.Path(me).stem\n(here / f"{name}.started").touch()\n'
+            'deadline = time.monotonic() + 20\n'
+            'while not (here / f"{other[name]}.started").exists():\n'
+            '    assert time.monotonic() < deadline, "the other bench never started"\n    time.sleep(0.02)\n'
+            'print(json.dumps({"a": 1}))')
+    write(bench, "one", meet)
+    write(bench, "two", meet)
+    assert smoke.main(["--dir", str(bench), "--jobs", "2"]) == 0
+    out, _ = capsys.readouterr()
+    assert "one.py: ok" in out and "two.py: ok" in out and "2/2 passed" in out
+    with pytest.raises(SystemExit) as exc:
+        smoke.main(["--dir", str(bench), "--jobs", "0"])
+    assert exc.value.code == 2 and "--jobs must be at least 1" in capsys.readouterr().err
+
+
 def test_every_real_bench_declares_its_keys(smoke):
     """The real benches are run by `make bench-smoke`; here only their declarations are read."""
     scripts = smoke.scripts(SMOKE.parent)
