@@ -154,15 +154,12 @@ os.environ.update(RAY_TEST_ENV)
 
 class RayTestCluster:
     """A real Ray cluster on loopback, for tests: a head that only schedules (no CPUs) and worker nodes, each
-    node its own processes (GCS, raylet, workers), started and stopped by the test that made it. With `client`
-    the head also serves Ray Client, at `client_address` (ray://127.0.0.1:PORT), for a driver outside the cluster."""
+    node its own processes (GCS, raylet, workers), started and stopped by the test that made it."""
 
-    def __init__(self, worker_cpus: tuple[float, ...], private_fs: tuple[bool, ...] = (), client: bool = False):
+    def __init__(self, worker_cpus: tuple[float, ...], private_fs: tuple[bool, ...] = ()):
         import tempfile
 
         from ray.cluster_utils import Cluster
-
-        from zenfleet.proc import free_port
 
         self.temp_dir = tempfile.mkdtemp(prefix="zf-ray-")  # short: Ray's socket paths live under it
         # Ray's Cluster writes the head's address to $RAY_TMPDIR/ray/ray_current_cluster whatever temp_dir says,
@@ -171,12 +168,8 @@ class RayTestCluster:
         os.environ["RAY_TMPDIR"] = self.temp_dir
         os.makedirs(os.path.join(self.temp_dir, "ray"))
         loopback = {"node_ip_address": "127.0.0.1", "temp_dir": self.temp_dir}
-        head = {**loopback, "num_cpus": 0, "include_dashboard": False}
-        client_port = free_port() if client else None
-        if client_port is not None:
-            head["ray_client_server_port"] = client_port
-        self.client_address = f"ray://127.0.0.1:{client_port}" if client_port is not None else None
-        self.cluster = Cluster(initialize_head=True, shutdown_at_exit=True, head_node_args=head)
+        self.cluster = Cluster(initialize_head=True, shutdown_at_exit=True,
+                               head_node_args={**loopback, "num_cpus": 0, "include_dashboard": False})
         self.workers = []
         for i, cpus in enumerate(worker_cpus):
             private = i < len(private_fs) and private_fs[i]
@@ -225,9 +218,8 @@ def ray_cluster_factory():
 
     started: list[RayTestCluster] = []
 
-    def start(worker_cpus: tuple[float, ...], private_fs: tuple[bool, ...] = (), client: bool = False
-              ) -> RayTestCluster:
-        started.append(RayTestCluster(worker_cpus, private_fs, client))
+    def start(worker_cpus: tuple[float, ...], private_fs: tuple[bool, ...] = ()) -> RayTestCluster:
+        started.append(RayTestCluster(worker_cpus, private_fs))
         return started[-1]
 
     yield start

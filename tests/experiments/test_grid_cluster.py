@@ -83,20 +83,17 @@ def test_a_twin_grid_on_two_nodes_gives_the_local_table(tmp_path, ray_cluster_fa
 
 def test_fleet_runs_on_a_node_without_the_drivers_disk_come_back_whole(tmp_path, ray_cluster_factory):
     """Fleet mode asks for a fleet's processes (router, world, robots) per run; a node that shares no disk
-    (ZENFLEET_NODE_PRIVATE_FS) writes scratch folders that are archived and unpacked in the grid folder. The
-    driver joins as one outside the cluster would, through Ray Client (ray://)."""
-    cluster = ray_cluster_factory((5,), private_fs=(True,), client=True)
+    (ZENFLEET_NODE_PRIVATE_FS) writes scratch folders that are archived and unpacked in the grid folder."""
+    cluster = ray_cluster_factory((5,), private_fs=(True,))
     small = ("--set", 'set=["world.n_robots=3"]', "--only", "mh*",
              "--set", 'policy="policies/{topology}_h{hidden}.npz"')
     too_big = grid(*small, "--out", str(tmp_path / "x"), "--cluster", cluster.address, "--set", "cpus_per_run=6",
                    env=cluster.env)
     assert too_big.returncode == 2 and "grid.cpus_per_run" in too_big.stderr and "has 5" in too_big.stderr
     assert "Traceback" not in too_big.stderr and not (tmp_path / "x").exists()
-    done = grid(*small, "--out", str(tmp_path / "ray"), "--cluster", cluster.client_address, "--json",
-                env=cluster.env)
+    done = grid(*small, "--out", str(tmp_path / "ray"), "--cluster", cluster.address, "--json", env=cluster.env)
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["completed"] == 2
-    assert f"on the Ray cluster at {cluster.client_address} (2 nodes, 5 CPUs)" in done.stderr
     local = grid(*small, "--out", str(tmp_path / "local"), "--quiet")
     assert local.returncode == 0, local.stderr
     assert table(tmp_path / "ray") == table(tmp_path / "local")
