@@ -56,13 +56,25 @@ def alive() -> Callable[[int], bool]:
     return _alive
 
 
+def _said(proc: subprocess.Popen) -> str:
+    """What an exited process left on its pipes, if any can be read in a few seconds (a child that outlived
+    it may hold them open)."""
+    try:
+        out, err = proc.communicate(timeout=5)
+    except (subprocess.TimeoutExpired, ValueError):  # held open, or already read and closed
+        return ""
+    said = "\n".join(part.strip() for part in (out, err) if isinstance(part, str) and part.strip())
+    return f": {said[-4000:]}" if said else ""
+
+
 def _wait_for(predicate, timeout_s: float, what, proc: subprocess.Popen | None = None) -> None:
-    """Until predicate(); `what` says what for (a string, or a function giving one at the failure)."""
+    """Until predicate(); `what` says what for (a string, or a function giving one at the failure). If `proc`
+    exits first, the failure says so, with what it printed."""
     deadline = time.monotonic() + timeout_s
     while not predicate():
         if proc is not None and proc.poll() is not None:
             raise AssertionError(f"the process exited ({proc.returncode}) while waiting for "
-                                 f"{what() if callable(what) else what}")
+                                 f"{what() if callable(what) else what}{_said(proc)}")
         assert time.monotonic() < deadline, f"timed out waiting for {what() if callable(what) else what}"
         time.sleep(0.05)
 

@@ -83,15 +83,6 @@ def in_ns(ns: str, *cmd: str, **kw) -> subprocess.Popen:
                             stderr=subprocess.PIPE, text=True, start_new_session=True, **kw)
 
 
-def _wait_for(predicate, timeout_s: float, what: str, proc: subprocess.Popen) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if proc.poll() is not None:
-            raise AssertionError(f"launcher exited ({proc.returncode}) waiting for {what}: {proc.communicate()}")
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.05)
-
-
 def _hash(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -106,7 +97,7 @@ def probe(ns: str, creds: Path, connect: str, sub=(), put=None, seconds=4.0) -> 
     return in_ns(ns, *cmd)
 
 
-def test_a_tls_fleet_across_three_hosts(tmp_path, stop_group):
+def test_a_tls_fleet_across_three_hosts(tmp_path, stop_group, wait_for):
     lone = subprocess.run([sys.executable, "-m", "zenfleet", "run", *ARGS, "--out", str(tmp_path / "one")],
                           cwd=REPO, capture_output=True, text=True, timeout=300)
     assert lone.returncode == 0, lone.stderr
@@ -119,7 +110,7 @@ def test_a_tls_fleet_across_three_hosts(tmp_path, stop_group):
                              "--tls-host", "10.77.2.1", "--external", "5-9")
             procs.append(launcher)
             world_log = run / "logs" / "world.log"
-            _wait_for(lambda: world_log.exists() and "READY" in world_log.read_text(), 120, "the world", launcher)
+            wait_for(lambda: world_log.exists() and "READY" in world_log.read_text(), 120, "the world", launcher)
             for i in range(5, 10):
                 host, subnet = ("B", 1) if i <= 7 else ("C", 2)
                 procs.append(in_ns(ns[host], sys.executable, "-m", "zenfleet", "robot", "--id", str(i), "--config",

@@ -69,13 +69,14 @@ def collect_demonstrations(cfg: Config, episodes: int, rng: np.random.Generator,
         for _ in range(steps):
             flat = env.obs.reshape(b * n, -1)
             uniforms = rng.random((b * n, N_UNIFORMS))
-            d = controller.decide(env.brains.view(), flat, uniforms)
+            view = env.brains.view()
+            d = controller.decide(view, flat, uniforms)
             take = (env.alive & running[:, None]).reshape(-1)
             obs.append(flat[take].copy())
             actions.append(d.actions[take].astype(np.int64))
             episode.append(np.repeat(first_episode + first + np.arange(b), n)[take].astype(np.int32))
             if actor is not None:
-                d = actor.decide(env.brains.view(), flat, uniforms)
+                d = actor.decide(view, flat, uniforms)  # the same view: deciding changes no brain
             out = env.step(d.actions, d.intents, d.forget)
             done = np.flatnonzero(out.terminated)
             if len(done):  # every box delivered: the world stops there; it idles in a fresh episode, unrecorded
