@@ -80,7 +80,7 @@ def world_only(seed: int, steps: int) -> dict:
 def batched_steps_per_s(n_envs: int, hidden: int, steps: int, n_threads: int, *extra: str) -> float:
     cfg = load_config(None, [f"policy.hidden={hidden}", *extra])
     batch = FleetBatch(cfg, n_envs=n_envs, n_threads=n_threads)
-    policy = NumpyPolicy(torch_weights(init_policy(hidden, 0)), PolicyMeta(hidden=hidden))
+    policy = NumpyPolicy(torch_weights(init_policy(hidden, 0)), PolicyMeta(hidden=hidden, obs_layout_version=1))
     obs = batch.reset(list(range(n_envs)))
     rng = np.random.default_rng(0)
     t0 = time.perf_counter()

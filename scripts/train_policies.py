@@ -91,22 +91,24 @@ def _wall_s(run: Path) -> float | None:
         return None
 
 
-def _default_bc_coef() -> float:
+def _defaults():
     from zenfleet.config import load_config
 
-    return load_config(None, []).train.bc_coef
+    return load_config(None, [])
 
 
-def twin_eval(name: str, topology: str, out: Path, cache: dict) -> dict:
+def twin_eval(name: str, topology: str, out: Path, cache: dict, target_box: str) -> dict:
     """Seeds 2000-2004 in the twin, 300 s each: the clone before PPO, the trained policy, and (once per
-    topology, in `cache`) the scripted baseline and the random policy on the same seeds."""
+    topology, in `cache`) the scripted baseline and the random policy on the same seeds (whose controllers do
+    not read the observation, so target_box does not change them)."""
     from zenfleet.config import load_config
     from zenfleet.policy.runtime import NumpyPolicy
     from zenfleet.training.evaluate import evaluate, summarise
 
     def play(kind: str, path: Path | None = None) -> dict:
-        cfg = load_config(None, [f"topology.name={topology}", f"policy.kind={kind}"])
-        results = evaluate(cfg, NumpyPolicy.load(path) if path else None, FLEET_SEEDS, n_threads=2)
+        cfg = load_config(None, [f"topology.name={topology}", f"policy.kind={kind}",
+                                 f'policy.target_box="{target_box}"'])
+        results = evaluate(cfg, NumpyPolicy.load(path, target_box) if path else None, FLEET_SEEDS, n_threads=2)
         return {"mean": summarise(results), "transport": [r["transport"] for r in results],
                 "map_accuracy": [r["map_accuracy"] for r in results], "score": [r["score"] for r in results]}
 
@@ -117,6 +119,11 @@ def twin_eval(name: str, topology: str, out: Path, cache: dict) -> dict:
     if (out / f"{name}.bc.npz").is_file():
         result["clone"] = play("network", out / f"{name}.bc.npz")
     return result
+
+
+def _runs_set(target_box: str) -> str:
+    """The grid override that gives every run the observation the checkpoints were trained on."""
+    return f"set=['policy.target_box=\"{target_box}\"']"
 
 
 def run_grid(grid_file: Path, grid_dir: Path, *extra: str) -> str:
@@ -130,11 +137,11 @@ def run_grid(grid_file: Path, grid_dir: Path, *extra: str) -> str:
     return done.stdout
 
 
-def fleet_eval(grid_dir: Path, mode: str = "fleet") -> dict[str, list[dict]]:
+def fleet_eval(grid_dir: Path, target_box: str, mode: str = "fleet") -> dict[str, list[dict]]:
     """Every checkpoint on seeds 2000-2004: the paper grid (configs/grids/paper.toml, resumable), whose 60 runs
     are exactly these; its day effects are the emulated lab days. `mode` twin plays the same runs in-process
     (bit-identical to the fleet for a seed, tested)."""
-    run_grid(REPO / "configs" / "grids" / "paper.toml", grid_dir, "--mode", mode)
+    run_grid(REPO / "configs" / "grids" / "paper.toml", grid_dir, "--mode", mode, "--set", _runs_set(target_box))
     with open(grid_dir / "results.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     out: dict[str, list[dict]] = {}
@@ -159,10 +166,14 @@ def main() -> int:
     parser.add_argument("--skip-fleet", action="store_true", help="no distributed-fleet evaluation")
     parser.add_argument("--grid-mode", choices=("fleet", "twin"), default="fleet",
                         help="play the evaluation grid in the fleet (default) or in-process")
+    parser.add_argument("--target-box", choices=("nearest", "assigned"),
+                        help="the observation's box rule (policy.target_box; default: the configuration's)")
     parser.add_argument("--runs", default="runs/policies")
     args = parser.parse_args()
+    target_box = args.target_box or _defaults().policy.target_box
     if args.scale:
-        return scale(args.steps or SCALE["steps"], REPO / args.runs / "scale", REPO / args.out / "scale", args.init)
+        return scale(args.steps or SCALE["steps"], REPO / args.runs / "scale", REPO / args.out / "scale", args.init,
+                     target_box)
     args.steps, args.eval_every = args.steps or 200_000, args.eval_every or 100_000
     out, runs = REPO / args.out, REPO / args.runs
     out.mkdir(exist_ok=True)
@@ -170,7 +181,8 @@ def main() -> int:
     summary_path = out / "evaluation.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {"conditions": {}}
     summary["budget"] = {"env_steps_per_condition": args.steps, "agent_steps_per_condition": args.steps * 10,
-                         "init": args.init, "bc_coef": _default_bc_coef(), "paper_env_steps": 2_000_000,
+                         "init": args.init, "bc_coef": _defaults().train.bc_coef, "target_box": target_box,
+                         "paper_env_steps": 2_000_000,
                          "fleet_seeds": list(FLEET_SEEDS),
                          "fleet_evaluation": "the paper grid: zenfleet grid configs/grids/paper.toml"}
     names = [f"{t}_h{h}" for h in HIDDEN for t in TOPOLOGIES]
@@ -178,15 +190,17 @@ def main() -> int:
         topology, hidden = name.split("_h")
         entry = summary["conditions"].get(name, {})
         if (not (runs / name / "manifest.json").is_file() and (out / f"{name}.npz").is_file()
-                and entry.get("training", {}).get("env_steps") == args.steps and "twin_eval" in entry):
+                and entry.get("training", {}).get("env_steps") == args.steps and "twin_eval" in entry
+                and entry.get("target_box", "nearest") == target_box):
             print(f"{name}: trained and evaluated in {out} already (its run folder is gone)", file=sys.stderr)
             continue
-        trained = train(name, topology, int(hidden), args.steps, args.eval_every, runs, out, args.init)
+        trained = train(name, topology, int(hidden), args.steps, args.eval_every, runs, out, args.init,
+                        (f'policy.target_box="{target_box}"',))
         entry = summary["conditions"].setdefault(name, {})
-        entry.update({"topology": topology, "hidden": int(hidden), "training": trained})
+        entry.update({"topology": topology, "hidden": int(hidden), "target_box": target_box, "training": trained})
         if "twin_eval" not in entry or entry["twin_eval"].get("env_steps") != trained.get("env_steps"):
             entry["twin_eval"] = {"env_steps": trained.get("env_steps"),
-                                  **twin_eval(name, topology, out, summary.setdefault("reference", {}))}
+                                  **twin_eval(name, topology, out, summary.setdefault("reference", {}), target_box)}
         summary_path.write_text(json.dumps(summary, indent=2) + "\n")
         ev = entry["twin_eval"]
         ref = summary["reference"][topology]
@@ -196,7 +210,7 @@ def main() -> int:
               file=sys.stderr)
     if not args.skip_fleet:
         name = "grid-paper" if args.grid_mode == "fleet" else "grid-paper-twin"
-        fleet = fleet_eval(runs / name, args.grid_mode)
+        fleet = fleet_eval(runs / name, target_box, args.grid_mode)
         summary["budget"]["evaluation_mode"] = args.grid_mode
         for name in args.only or names:
             results = fleet[name]
@@ -209,24 +223,27 @@ def main() -> int:
     return 0
 
 
-def scale(steps: int, runs: Path, out: Path, init: str) -> int:
+def scale(steps: int, runs: Path, out: Path, init: str, target_box: str) -> int:
     """MH at every H of the scale sweep with one budget (SCALE), then the sweep itself in the twin."""
     grid_file = REPO / "configs" / "grids" / "scale.toml"
     hidden = load_grid(grid_file).hidden
     out.mkdir(parents=True, exist_ok=True)
     runs.mkdir(parents=True, exist_ok=True)
-    sets = (f"train.bc_episodes={SCALE['bc_episodes']}", f"train.bc_epochs={SCALE['bc_epochs']}")
-    summary = {"budget": {"env_steps_per_condition": steps, "init": init, "bc_episodes": SCALE["bc_episodes"],
+    box = f'policy.target_box="{target_box}"'
+    sets = (box, f"train.bc_episodes={SCALE['bc_episodes']}", f"train.bc_epochs={SCALE['bc_epochs']}")
+    summary = {"budget": {"env_steps_per_condition": steps, "init": init, "target_box": target_box,
+                          "bc_episodes": SCALE["bc_episodes"],
                           "bc_epochs": SCALE["bc_epochs"], "paper_env_steps": 2_000_000, "topology": "mh"},
                "conditions": {}}
     for h in hidden:
         started = time.time()
-        trained = train(f"mh_h{h}", "mh", h, steps, steps, runs, out, init, sets if init == "bc" else ())
+        trained = train(f"mh_h{h}", "mh", h, steps, steps, runs, out, init, sets if init == "bc" else (box,))
         summary["conditions"][f"mh_h{h}"] = {"hidden": h, "env_steps": steps, "training": trained,
                                             "script_wall_s": round(time.time() - started, 1)}
         (out / "training.json").write_text(json.dumps(summary, indent=2) + "\n")
     policy = (out / "mh_h{hidden}.npz").relative_to(REPO)
-    print(run_grid(grid_file, runs.parent / "grid-scale", "--set", f'policy="{policy}"'))
+    print(run_grid(grid_file, runs.parent / "grid-scale", "--set", f'policy="{policy}"', "--set",
+                   _runs_set(target_box)))
     return 0
 
 

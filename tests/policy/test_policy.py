@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from zenfleet.config import load_config
+from zenfleet.config.errors import ConfigError
 from zenfleet.policy.checkpoint import FORMAT, PolicyMeta, layer_names, load_checkpoint, save_checkpoint, torch_weights
 from zenfleet.policy.network import PolicyNet, init_policy, n_parameters
 from zenfleet.policy.runtime import NumpyPolicy, sample_actions
@@ -25,7 +26,7 @@ from zenfleet.robot_agent.controllers import (
     robot_rng,
 )
 from zenfleet.robot_io.actions import N_ACTIONS
-from zenfleet.robot_io.observation_spec import OBS_DIM, OBS_LAYOUT_VERSION
+from zenfleet.robot_io.observation_spec import OBS_DIM
 
 REPO = Path(__file__).resolve().parents[2]
 U_BELOW_1 = np.nextafter(1.0, 0.0)
@@ -149,7 +150,7 @@ def test_init_policy_uses_torch_default_bounds():
 def test_checkpoint_round_trip(tmp_path, hidden):
     net = _perturbed(hidden, 3)
     weights = torch_weights(net)
-    meta = PolicyMeta(hidden=hidden, topology="mh", training_seed=42, extra={"steps": 10})
+    meta = PolicyMeta(hidden=hidden, obs_layout_version=1, topology="mh", training_seed=42, extra={"steps": 10})
     path = tmp_path / "p.npz"
     save_checkpoint(path, weights, meta)
     loaded, loaded_meta = load_checkpoint(path)
@@ -159,14 +160,14 @@ def test_checkpoint_round_trip(tmp_path, hidden):
         assert loaded[name].shape == weights[name].shape
         np.testing.assert_array_equal(loaded[name], weights[name])
     assert loaded_meta == meta
-    assert loaded_meta.obs_layout_version == OBS_LAYOUT_VERSION == 1
+    assert loaded_meta.obs_layout_version == 1 and loaded_meta.target_box == "nearest"
     assert loaded_meta.obs_dim == 81
     assert loaded_meta.topology == "mh" and loaded_meta.training_seed == 42 and loaded_meta.extra == {"steps": 10}
 
 
 def test_checkpoint_header_is_json_without_pickle(tmp_path):
     path = tmp_path / "p.npz"
-    save_checkpoint(path, torch_weights(init_policy(4, 0)), PolicyMeta(hidden=4, topology="ring"))
+    save_checkpoint(path, torch_weights(init_policy(4, 0)), PolicyMeta(hidden=4, obs_layout_version=1, topology="ring"))
     with np.load(path, allow_pickle=False) as z:
         assert set(z.files) == {"__meta__", *layer_names()}
         header = json.loads(bytes(z["__meta__"]).decode())
@@ -178,7 +179,7 @@ def test_save_checkpoint_rejects_missing_weights(tmp_path):
     weights = torch_weights(init_policy(4, 0))
     del weights["head.bias"]
     with pytest.raises(ValueError, match="head.bias"):
-        save_checkpoint(tmp_path / "p.npz", weights, PolicyMeta(hidden=4))
+        save_checkpoint(tmp_path / "p.npz", weights, PolicyMeta(hidden=4, obs_layout_version=1))
 
 
 def test_torch_weights_are_float32_copies():
@@ -212,45 +213,62 @@ def test_load_npz_missing_layer_is_value_error(tmp_path):
     path = tmp_path / "p.npz"
     weights = torch_weights(init_policy(4, 0))
     del weights["body.3.weight"]
-    _write_raw(path, {"format": FORMAT, **asdict(PolicyMeta(hidden=4))}, weights)
+    _write_raw(path, {"format": FORMAT, **asdict(PolicyMeta(hidden=4, obs_layout_version=1))}, weights)
     with pytest.raises(ValueError, match="is not a zenfleet policy checkpoint"):
         load_checkpoint(path)
 
 
 def test_load_wrong_format_is_value_error(tmp_path):
     path = tmp_path / "p.npz"
-    _write_raw(path, {"format": "something-else", **asdict(PolicyMeta(hidden=4))}, torch_weights(init_policy(4, 0)))
+    header = {"format": "something-else", **asdict(PolicyMeta(hidden=4, obs_layout_version=1))}
+    _write_raw(path, header, torch_weights(init_policy(4, 0)))
     with pytest.raises(ValueError, match="unknown checkpoint format"):
         load_checkpoint(path)
 
 
 def test_load_other_layout_version_is_value_error(tmp_path):
     path = tmp_path / "p.npz"
-    header = {"format": FORMAT, **asdict(PolicyMeta(hidden=4, obs_layout_version=OBS_LAYOUT_VERSION + 1))}
+    header = {"format": FORMAT, **asdict(PolicyMeta(hidden=4, obs_layout_version=3))}
     _write_raw(path, header, torch_weights(init_policy(4, 0)))
-    with pytest.raises(ValueError, match=r"layout v2 \(81 dims\).*this build uses v1 \(81 dims\)"):
+    with pytest.raises(ValueError, match=r"layout v3 \(81 dims\).*this build knows v1 to v2 \(81 dims\)"):
         load_checkpoint(path)
+
+
+@pytest.mark.parametrize("target_box, version", [("nearest", 1), ("assigned", 2)])
+def test_checkpoints_record_their_target_box_rule_and_a_mismatch_names_the_key(tmp_path, target_box, version):
+    cfg = load_config(None, ["policy.hidden=4", f'policy.target_box="{target_box}"'])
+    meta = PolicyMeta.of(cfg.policy, topology="mh")
+    assert (meta.hidden, meta.obs_layout_version, meta.target_box) == (4, version, target_box)
+    path = tmp_path / "p.npz"
+    save_checkpoint(path, torch_weights(init_policy(4, 0)), meta)
+    assert load_checkpoint(path, target_box)[1] == meta
+    assert NumpyPolicy.load(path, target_box).meta == meta
+    other = "assigned" if target_box == "nearest" else "nearest"
+    with pytest.raises(ConfigError, match=f"trained on target_box='{target_box}'.*set policy.target_box") as err:
+        NumpyPolicy.load(path, other)
+    assert err.value.key == "policy.target_box"
 
 
 def test_load_other_obs_dim_is_value_error(tmp_path):
     path = tmp_path / "p.npz"
     weights = torch_weights(init_policy(4, 0))
     weights["body.0.weight"] = np.zeros((4, 80), dtype=np.float32)
-    _write_raw(path, {"format": FORMAT, **asdict(PolicyMeta(hidden=4, obs_dim=80))}, weights)
-    with pytest.raises(ValueError, match=r"layout v1 \(80 dims\).*this build uses v1 \(81 dims\)"):
+    _write_raw(path, {"format": FORMAT, **asdict(PolicyMeta(hidden=4, obs_layout_version=1, obs_dim=80))}, weights)
+    with pytest.raises(ValueError, match=r"layout v1 \(80 dims\).*this build knows v1 to v2 \(81 dims\)"):
         load_checkpoint(path)
 
 
 def test_load_hidden_mismatch_is_value_error(tmp_path):
     path = tmp_path / "p.npz"
-    _write_raw(path, {"format": FORMAT, **asdict(PolicyMeta(hidden=8))}, torch_weights(init_policy(4, 0)))
+    header = {"format": FORMAT, **asdict(PolicyMeta(hidden=8, obs_layout_version=1))}
+    _write_raw(path, header, torch_weights(init_policy(4, 0)))
     with pytest.raises(ValueError, match="do not match hidden=8"):
         load_checkpoint(path)
 
 
 def test_load_header_with_unknown_field_is_value_error(tmp_path):
     path = tmp_path / "p.npz"
-    header = {"format": FORMAT, **asdict(PolicyMeta(hidden=4)), "future_field": 1}
+    header = {"format": FORMAT, **asdict(PolicyMeta(hidden=4, obs_layout_version=1)), "future_field": 1}
     _write_raw(path, header, torch_weights(init_policy(4, 0)))
     with pytest.raises(ValueError):
         load_checkpoint(path)
@@ -259,7 +277,7 @@ def test_load_header_with_unknown_field_is_value_error(tmp_path):
 def test_checkpoint_loads_and_runs_without_torch(tmp_path):
     net = _perturbed(16, 9)
     path = tmp_path / "p.npz"
-    save_checkpoint(path, torch_weights(net), PolicyMeta(hidden=16, topology="mh"))
+    save_checkpoint(path, torch_weights(net), PolicyMeta(hidden=16, obs_layout_version=1, topology="mh"))
     obs = np.random.default_rng(0).uniform(-1, 1, (4, OBS_DIM)).astype(np.float32)
     np.save(tmp_path / "obs.npy", obs)
     script = (
@@ -301,7 +319,7 @@ def _observations(seed: int, n: int) -> dict[str, np.ndarray]:
 @pytest.mark.parametrize("perturb", [False, True])
 def test_numpy_matches_torch_batch(hidden, perturb):
     net = _perturbed(hidden, hidden) if perturb else init_policy(hidden, hidden)
-    policy = NumpyPolicy(torch_weights(net), PolicyMeta(hidden=hidden))
+    policy = NumpyPolicy(torch_weights(net), PolicyMeta(hidden=hidden, obs_layout_version=1))
     for kind, obs in _observations(hidden, 256).items():
         ours, ref = policy.logits(obs), _torch_logits(net, obs)
         assert ours.shape == (len(obs), 5) and ours.dtype == np.float32, kind
@@ -313,7 +331,7 @@ def test_numpy_matches_torch_batch(hidden, perturb):
 @pytest.mark.parametrize("hidden", [32, 128, 512])
 def test_numpy_matches_torch_one_row_at_a_time(hidden):
     net = _perturbed(hidden, 2 * hidden)
-    policy = NumpyPolicy(torch_weights(net), PolicyMeta(hidden=hidden))
+    policy = NumpyPolicy(torch_weights(net), PolicyMeta(hidden=hidden, obs_layout_version=1))
     obs = _observations(hidden + 1, 32)["realistic"]
     batch = policy.logits(obs)
     for r in range(len(obs)):
@@ -327,7 +345,7 @@ def test_numpy_matches_torch_one_row_at_a_time(hidden):
 
 def test_numpy_policy_via_checkpoint_matches_torch(tmp_path):
     net = _perturbed(64, 11)
-    save_checkpoint(tmp_path / "p.npz", torch_weights(net), PolicyMeta(hidden=64))
+    save_checkpoint(tmp_path / "p.npz", torch_weights(net), PolicyMeta(hidden=64, obs_layout_version=1))
     policy = NumpyPolicy.load(tmp_path / "p.npz")
     assert policy.meta.hidden == 64
     obs = _observations(5, 50)["realistic"]
@@ -402,7 +420,7 @@ def test_sample_invariant_to_logit_shift():
 
 def test_network_controller_greedy_and_sampled():
     net = _perturbed(32, 1)
-    policy = NumpyPolicy(torch_weights(net), PolicyMeta(hidden=32))
+    policy = NumpyPolicy(torch_weights(net), PolicyMeta(hidden=32, obs_layout_version=1))
     rng = np.random.default_rng(0)
     obs = rng.uniform(-1, 1, (6, OBS_DIM)).astype(np.float32)
     uniforms = rng.random((6, N_UNIFORMS))
@@ -436,7 +454,7 @@ def test_robot_rng_is_per_robot_and_reproducible():
 def test_make_controller_network_from_checkpoint(tmp_path):
     net = _perturbed(16, 4)
     path = tmp_path / "p.npz"
-    save_checkpoint(path, torch_weights(net), PolicyMeta(hidden=16))
+    save_checkpoint(path, torch_weights(net), PolicyMeta(hidden=16, obs_layout_version=1))
     cfg = load_config(None, ["policy.kind=network", f"policy.path={path}", "policy.sampling=greedy"])
     ctrl = make_controller(cfg, 3)
     assert isinstance(ctrl, NetworkController) and ctrl.greedy

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from zenfleet.config import load_config
 from zenfleet.robot_agent.controllers import N_UNIFORMS, make_controller, robot_rng
@@ -135,7 +136,7 @@ def reference_observation(brains) -> np.ndarray:
     values = np.tanh(brains.maps.logodds[np.arange(n_rows)[:, None], np.where(ok, pr * g.nx + pc, 0)] / 2)
     obs[:, s["map_patch"]] = np.where(ok, values, 1.0)
     boxes = brains.boxes
-    target = boxes.target(poses)
+    target = reference_target(boxes, poses, brains.neighbours.pose, recent, spec.box_crew(brains.cfg.policy.target_box))
     has = target >= 0
     k = np.maximum(target, 0)
     box_xy = boxes.xy[np.arange(n_rows), k]
@@ -154,10 +155,24 @@ def reference_observation(brains) -> np.ndarray:
     return obs.astype(np.float32)
 
 
-def test_the_observation_kernel_matches_the_numpy_reference():
+def reference_target(boxes, poses, nb_pose, recent, crew: int) -> np.ndarray:
+    """(R,) each row's target box, -1 if none: the nearest known box not believed delivered, and (crew > 0) that
+    fewer than `crew` recently heard neighbours are nearer to."""
+    d = np.linalg.norm(boxes.xy - poses[:, None, :2], axis=-1)  # (R, boxes)
+    ok = (boxes.seen_tick >= 0) & ~boxes.in_goal()
+    if crew:
+        nb_d = np.linalg.norm(nb_pose[:, :, None, :2] - boxes.xy[:, None, :, :], axis=-1)  # (R, N, boxes)
+        ok &= (recent[:, :, None] & (nb_d < d[:, None, :])).sum(axis=1) < crew
+    d = np.where(ok, d, np.inf)
+    best = d.argmin(axis=1)
+    return np.where(np.isfinite(d[np.arange(len(d)), best]), best, -1)
+
+
+@pytest.mark.parametrize("target_box", ["nearest", "assigned"])
+def test_the_observation_kernel_matches_the_numpy_reference(target_box):
     """A baseline episode's observations, every robot and tick: within a float32 step of the reference (the two
     libraries' trigonometry may differ in the last bit), with neighbours, boxes and the map all exercised."""
-    cfg = load_config(None, ["policy.kind=baseline", "seed=2"])
+    cfg = load_config(None, ["policy.kind=baseline", "seed=2", f'policy.target_box="{target_box}"'])
     env = FleetEnv(cfg)
     env.reset(2)
     ctrl = make_controller(cfg, env.n)
@@ -171,3 +186,33 @@ def test_the_observation_kernel_matches_the_numpy_reference():
         d = ctrl.decide(env.brains.view(), env.obs, np.stack([r.random(N_UNIFORMS) for r in rngs]))
         env.step_arrays(d.actions, d.intents, d.forget)
     assert boxes_known > 50 and neighbours_heard > 500
+
+
+def _target_range_m(target_box: str, nearer_a: int, nearer_b: int) -> float | None:
+    """Robot 0 of an FC fleet with boxes A (1 m east) and B (3 m north) known, and `nearer_a` / `nearer_b`
+    neighbours heard this tick beside A / B: the range its observation gives to its target box (None: absent)."""
+    cfg = load_config(None, ["topology.name=fc", f'policy.target_box="{target_box}"'])
+    env = FleetEnv(cfg)
+    env.reset(0)
+    b = env.brains
+    x, y = b.odom[0, 0], b.odom[0, 1]
+    b.boxes.xy[0, :2] = [[x + 1.0, y], [x, y + 3.0]]
+    b.boxes.seen_tick[0, :2] = b.tick[0]
+    b.boxes.seen_tick[0, 2:] = -1
+    b.neighbours.heard_tick[0] = -1
+    helpers = [(j, b.boxes.xy[0, 0]) for j in range(1, 1 + nearer_a)]
+    helpers += [(j, b.boxes.xy[0, 1]) for j in range(5, 5 + nearer_b)]
+    for j, (bx, by) in helpers:
+        b.neighbours.pose[0, j] = [bx + 0.2, by, 0.0]
+        b.neighbours.heard_tick[0, j] = b.tick[0]
+    b._observe(np.array([0]))
+    box = b.obs[0, spec.SLICES["target_box"]]
+    return float(box[1]) * cfg.world.arena.size_m if box[0] else None
+
+
+def test_the_assigned_box_leaves_a_box_to_the_two_neighbours_nearer_to_it():
+    assert _target_range_m("nearest", 2, 0) == pytest.approx(1.0, abs=1e-5)
+    assert _target_range_m("assigned", 1, 0) == pytest.approx(1.0, abs=1e-5)  # one partner: a crew of two
+    assert _target_range_m("assigned", 2, 0) == pytest.approx(3.0, abs=1e-5)
+    assert _target_range_m("assigned", 2, 2) is None  # every known box crewed: explore, as the baseline does
+    assert _target_range_m("nearest", 2, 2) == pytest.approx(1.0, abs=1e-5)

@@ -136,8 +136,8 @@ def test_a_dagger_round_lets_the_learner_act_and_the_baseline_label():
     baseline = collect_demonstrations(cfg, 2, np.random.default_rng(5))
     weights = torch_weights(init_policy(16, 0))
     weights["head.bias"][:] = [0, 0, 0, 100, 0]  # a learner that always stops
-    shadow = collect_demonstrations(cfg, 2, np.random.default_rng(5), NumpyPolicy(weights, PolicyMeta(hidden=16)),
-                                    first_episode=3)
+    learner = NumpyPolicy(weights, PolicyMeta(hidden=16, obs_layout_version=1))
+    shadow = collect_demonstrations(cfg, 2, np.random.default_rng(5), learner, first_episode=3)
     assert np.array_equal(np.unique(shadow.episode), [3, 4]) and len(shadow.actions) == len(baseline.actions)
     # the same episode seeds: the same first observation; then the learner drove, and the robots stood still
     assert np.array_equal(shadow.obs[0], baseline.obs[0]) and not np.array_equal(shadow.obs, baseline.obs)

@@ -143,7 +143,7 @@ def _write_fresh_policy(cfg: Config, path: Path) -> None:
 
     path.parent.mkdir(parents=True, exist_ok=True)
     save_checkpoint(path, torch_weights(init_policy(cfg.policy.hidden, cfg.seed)),
-                    PolicyMeta(hidden=cfg.policy.hidden, topology=cfg.topology.name, training_seed=-1,
+                    PolicyMeta.of(cfg.policy, topology=cfg.topology.name, training_seed=-1,
                                extra={"untrained": True, "init_seed": cfg.seed}))
 
 

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from zenfleet.robot_io.observation_spec import OBS_DIM, OBS_LAYOUT_VERSION
+from zenfleet.config.errors import ConfigError
+from zenfleet.robot_io.observation_spec import OBS_DIM, TARGET_BOX_RULES, layout_version
 
 FORMAT = "zenfleet-policy-1"
 
@@ -16,11 +17,20 @@ FORMAT = "zenfleet-policy-1"
 @dataclass(frozen=True)
 class PolicyMeta:
     hidden: int
-    obs_layout_version: int = OBS_LAYOUT_VERSION
+    obs_layout_version: int  # layout_version(policy.target_box) of the observations it was trained on
     obs_dim: int = OBS_DIM
     topology: str = ""
     training_seed: int = -1
     extra: dict = field(default_factory=dict)  # e.g. steps trained, git revision
+
+    @classmethod
+    def of(cls, policy, **fields) -> PolicyMeta:
+        """The metadata of weights of width policy.hidden that see policy.target_box's observation."""
+        return cls(hidden=policy.hidden, obs_layout_version=layout_version(policy.target_box), **fields)
+
+    @property
+    def target_box(self) -> str:
+        return TARGET_BOX_RULES[self.obs_layout_version - 1]
 
 
 def layer_names() -> list[str]:
@@ -41,8 +51,9 @@ def save_checkpoint(path: str | Path, weights: dict[str, np.ndarray], meta: Poli
         np.savez(fh, __meta__=np.frombuffer(header.encode(), dtype=np.uint8), **arrays)
 
 
-def load_checkpoint(path: str | Path) -> tuple[dict[str, np.ndarray], PolicyMeta]:
-    """(weights, metadata); a ValueError says what is wrong with a file that is not a usable checkpoint."""
+def load_checkpoint(path: str | Path, target_box: str | None = None) -> tuple[dict[str, np.ndarray], PolicyMeta]:
+    """(weights, metadata); a ValueError says what is wrong with a file that is not a usable checkpoint, and a
+    ConfigError at policy.target_box that it was trained on another observation than `target_box` (if given)."""
     try:
         with np.load(path, allow_pickle=False) as z:
             header = json.loads(bytes(z["__meta__"]).decode())
@@ -55,9 +66,14 @@ def load_checkpoint(path: str | Path) -> tuple[dict[str, np.ndarray], PolicyMeta
         meta = PolicyMeta(**header)
     except TypeError as exc:
         raise ValueError(f"{path}: checkpoint metadata does not match this build: {exc}") from None
-    if meta.obs_layout_version != OBS_LAYOUT_VERSION or meta.obs_dim != OBS_DIM:
+    known = range(1, len(TARGET_BOX_RULES) + 1)
+    if meta.obs_layout_version not in known or meta.obs_dim != OBS_DIM:
         raise ValueError(f"{path}: trained for observation layout v{meta.obs_layout_version} ({meta.obs_dim} dims), "
-                         f"this build uses v{OBS_LAYOUT_VERSION} ({OBS_DIM} dims)")
+                         f"this build knows v{known.start} to v{known.stop - 1} ({OBS_DIM} dims)")
+    if target_box is not None and meta.target_box != target_box:
+        raise ConfigError("policy.target_box", f"{path} was trained on target_box={meta.target_box!r} (layout "
+                                               f"v{meta.obs_layout_version}), not {target_box!r}: set "
+                                               f"policy.target_box=\"{meta.target_box}\"")
     if weights["head.weight"].shape[1] != meta.hidden:
         raise ValueError(f"{path}: weights do not match hidden={meta.hidden}")
     return weights, meta

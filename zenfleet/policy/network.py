@@ -57,10 +57,10 @@ class TorchPolicy:
         self.net.eval()
 
     @classmethod
-    def load(cls, path) -> TorchPolicy:
+    def load(cls, path, target_box: str | None = None) -> TorchPolicy:
         from zenfleet.policy.checkpoint import load_checkpoint
 
-        weights, meta = load_checkpoint(path)
+        weights, meta = load_checkpoint(path, target_box)
         return cls(weights, meta.hidden)
 
     def logits(self, obs):

@@ -22,8 +22,8 @@ class NumpyPolicy:
         self._head_b = np.asarray(weights["head.bias"], dtype=np.float32)
 
     @classmethod
-    def load(cls, path) -> NumpyPolicy:
-        return cls(*load_checkpoint(path))
+    def load(cls, path, target_box: str | None = None) -> NumpyPolicy:
+        return cls(*load_checkpoint(path, target_box))
 
     def logits(self, obs: np.ndarray) -> np.ndarray:
         """(R, 5) logits for (R, 81) observations."""

@@ -15,12 +15,12 @@ import numpy as np
 from zenfleet.config.schema import Config
 from zenfleet.robot_agent.brain import Decision, RobotView
 from zenfleet.robot_io.actions import Action
+from zenfleet.robot_io.observation_spec import BOX_CREW
 
 FRONT_DEG = 25.0
 AVOID_M = 0.28  # turn away when anything is this close ahead (ranges from the robot centre)
 HEADING_TOL_RAD = 0.3
 PUSH_ALIGN_RAD = 0.3
-MAX_PUSHERS = 2
 REPLAN_TICKS = 25
 STUCK_TICKS = 12
 GOAL_DEPTH_M = 0.25  # push until the box is believed this close to its zone centre
@@ -128,10 +128,10 @@ class BaselineController:
             (bx, by), nb = box_xy[k], self._nb_pose[r]
             mine = math.hypot(bx - px, by - py)
             closer = [j for j in claims[k] if math.hypot(bx - nb[j][0], by - nb[j][1]) < mine]
-            if len(closer) >= MAX_PUSHERS:
+            if len(closer) >= BOX_CREW:
                 self._release(r)
         if self.target[r] < 0:
-            free = [k for k in np.flatnonzero(known & ~in_goal).tolist() if len(claims[k]) < MAX_PUSHERS]
+            free = [k for k in np.flatnonzero(known & ~in_goal).tolist() if len(claims[k]) < BOX_CREW]
             if free:
                 dists = [math.hypot(box_xy[k][0] - px, box_xy[k][1] - py) for k in free]
                 self.target[r] = free[int(np.argmin(dists))]

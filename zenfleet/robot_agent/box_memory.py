@@ -41,10 +41,3 @@ class BoxMemory:
         """(R, boxes): the believed position lies inside the box's own goal zone."""
         return ((self.xy >= self.zone_lo) & (self.xy <= self.zone_hi)).all(axis=-1)
 
-    def target(self, poses: np.ndarray) -> np.ndarray:
-        """(R,) the nearest known box not believed delivered, -1 if none."""
-        d = np.linalg.norm(self.xy - poses[:, None, :2], axis=-1)
-        d = np.where((self.seen_tick >= 0) & ~self.in_goal(), d, np.inf)
-        best = d.argmin(axis=1)
-        return np.where(np.isfinite(d[np.arange(len(d)), best]), best, -1)
-

@@ -219,7 +219,7 @@ class RobotBrains:
             self.maps.logodds, g.x0_m, g.y0_m, g.cell_m, g.nx, g.ny, self.boxes.xy, self.boxes.seen_tick,
             self.boxes.zone_lo, self.boxes.zone_hi, self.boxes.goal_xy, w.arena.size_m / 2, w.arena.size_m,
             w.robot.forward_speed_mps * step, w.robot.turn_rate_radps * step, w.robot.turn_rate_radps,
-            w.episode_steps)
+            w.episode_steps, spec.box_crew(self.cfg.policy.target_box))
 
     def _compose(self, rows: np.ndarray, intents: np.ndarray) -> list[bytes]:
         """The message of each of `rows` (distinct) this tick: pose estimate, box beliefs, intent and as much of

@@ -64,12 +64,12 @@ class NetworkController:
 def load_network(cfg: Config) -> NumpyPolicy:
     """The configured checkpoint, or fresh weights of width policy.hidden seeded by the run seed."""
     if cfg.policy.path:
-        return NumpyPolicy.load(cfg.policy.path)
+        return NumpyPolicy.load(cfg.policy.path, cfg.policy.target_box)
     from zenfleet.policy.checkpoint import PolicyMeta, torch_weights
     from zenfleet.policy.network import init_policy
 
     net = init_policy(cfg.policy.hidden, cfg.seed)
-    return NumpyPolicy(torch_weights(net), PolicyMeta(hidden=cfg.policy.hidden, training_seed=-1))
+    return NumpyPolicy(torch_weights(net), PolicyMeta.of(cfg.policy, training_seed=-1))
 
 
 def make_controller(cfg: Config, n_rows: int, policy: NumpyPolicy | None = None) -> Controller:

@@ -40,8 +40,9 @@ def _clip(v, lo, hi):
 def build_observations(out, rows, lidar_m, sector, max_range_m, poses, odom_delta, gyro_radps, accel_mps2, history,
                        heard_now, in_degree, ids, nb_pose, nb_heard_tick, tick, memory_ticks, logodds, x0_m, y0_m,
                        cell_m, nx, ny, box_xy, box_seen_tick, zone_lo, zone_hi, goal_xy, half_m, size_m, step_ds_m,
-                       step_dyaw_rad, turn_rate_radps, episode_steps):
-    """out[r] (81 float32) of each robot row r in `rows`, from its readings, memories and map (layout: the spec)."""
+                       step_dyaw_rad, turn_rate_radps, episode_steps, box_crew):
+    """out[r] (81 float32) of each robot row r in `rows`, from its readings, memories and map (layout: the spec).
+    box_crew > 0: the target box is one that fewer than box_crew recently heard neighbours are nearer to."""
     n_beams = lidar_m.shape[1]
     n_robots = nb_pose.shape[1]
     n_boxes = box_xy.shape[1]
@@ -102,7 +103,7 @@ def build_observations(out, rows, lidar_m, sector, max_range_m, poses, odom_delt
                 row[_PATCH + p] = math.tanh(logodds[r, cr * nx + col] / np.float32(2.0))
             else:
                 row[_PATCH + p] = 1.0
-        # the nearest known box not believed delivered, and its goal
+        # the nearest known box not believed delivered (and, with a crew, not already crewed), and its goal
         target, target_d = -1, np.inf
         for k in range(n_boxes):
             bx, by = box_xy[r, k, 0], box_xy[r, k, 1]
@@ -111,7 +112,16 @@ def build_observations(out, rows, lidar_m, sector, max_range_m, poses, odom_delt
             if zone_lo[k, 0] <= bx <= zone_hi[k, 0] and zone_lo[k, 1] <= by <= zone_hi[k, 1]:
                 continue
             d = math.sqrt((bx - x) ** 2 + (by - y) ** 2)
-            if d < target_d:
+            if d >= target_d:
+                continue
+            nearer = 0
+            for j in range(n_robots if box_crew > 0 else 0):
+                heard = nb_heard_tick[r, j]
+                if j == ids[r] or heard < 0 or t - heard > memory_ticks:
+                    continue
+                if math.hypot(nb_pose[r, j, 0] - bx, nb_pose[r, j, 1] - by) < d:
+                    nearer += 1
+            if nearer < box_crew or box_crew == 0:
                 target, target_d = k, d
         if target < 0:
             row[_BOX + 1], row[_BOX + 4] = 1.0, 1.0

@@ -120,10 +120,10 @@ class RobotProcess:
         if backend == "torch":
             from zenfleet.policy.network import TorchPolicy
 
-            return TorchPolicy.load(self.cfg.policy.path)
+            return TorchPolicy.load(self.cfg.policy.path, self.cfg.policy.target_box)
         from zenfleet.policy.runtime import NumpyPolicy
 
-        return NumpyPolicy.load(self.cfg.policy.path)
+        return NumpyPolicy.load(self.cfg.policy.path, self.cfg.policy.target_box)
 
     # --- messages --------------------------------------------------------------------------------------
 

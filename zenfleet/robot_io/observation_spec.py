@@ -16,11 +16,17 @@ knows the others only through communication (and whatever its LiDAR happens to h
 |                  |       | age in ticks; absent: (1, 0, 0, 1)                  | memory: [0, 1], [-1, 1]    |
 | map_patch        | 56:72 | own map on a robot-aligned 4 x 4 grid, 0.4 m apart  | tanh(L/2): -1 free,        |
 |                  |       |                                                     | 0 unknown, +1 occupied     |
-| target_box       | 72:77 | nearest known undelivered box: known, range, cos,   | range / arena, age / 50:   |
-|                  |       | sin bearing, age; absent: (0, 1, 0, 0, 1)           | [0, 1], [-1, 1]            |
+| target_box       | 72:77 | the robot's box (below): known, range, cos, sin     | range / arena, age / 50:   |
+|                  |       | bearing, age; absent: (0, 1, 0, 0, 1)               | [0, 1], [-1, 1]            |
 | target_goal      | 77:80 | its goal seen from the box: cos, sin of direction   | distance / arena: [0, 1]   |
 |                  |       | (relative to the heading), distance; absent: 0,0,1  |                            |
 | episode_clock    | 80:81 | ticks since reset                                   | / episode_steps: [0, 1]    |
+
+The robot's box is chosen by `policy.target_box`, and a checkpoint records which (its layout version):
+- `nearest` (v1): the nearest known box not believed delivered;
+- `assigned` (v2): the nearest of those that fewer than BOX_CREW recently heard neighbours are nearer to (from
+  the poses they report), so the robots of a fleet that hear each other spread over the boxes as the
+  scripted baseline's claims spread them; absent when every known box has its crew nearer.
 """
 
 from __future__ import annotations
@@ -31,7 +37,8 @@ import numpy as np
 
 from zenfleet.robot_io.actions import N_ACTIONS
 
-OBS_LAYOUT_VERSION = 1
+TARGET_BOX_RULES = ("nearest", "assigned")  # index + 1 is the layout version a checkpoint records
+BOX_CREW = 2  # robots per box: the baseline claims no box that has this many, the assigned box rule likewise
 N_SECTORS = 24
 HISTORY = 3
 
@@ -73,3 +80,13 @@ OBS_DIM = sum(f.size for f in LAYOUT)
 assert OBS_DIM == 81, OBS_DIM
 OBS_LOW = np.concatenate([np.full(f.size, f.low) for f in LAYOUT])
 OBS_HIGH = np.concatenate([np.full(f.size, f.high) for f in LAYOUT])
+
+
+def layout_version(target_box: str) -> int:
+    """The observation layout version of a `policy.target_box` rule."""
+    return TARGET_BOX_RULES.index(target_box) + 1
+
+
+def box_crew(target_box: str) -> int:
+    """The observation kernel's crew argument: BOX_CREW for `assigned`, 0 (no crew rule) for `nearest`."""
+    return BOX_CREW if target_box == "assigned" else 0

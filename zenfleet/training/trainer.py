@@ -83,7 +83,7 @@ class Trainer:
         """Fresh weights of the condition seed, or (fine-tuning) the checkpoint in policy.path."""
         if not self.cfg.policy.path:
             return init_policy(self.cfg.policy.hidden, self.seed)
-        state, meta = _checkpoint_state(self.cfg.policy.path)
+        state, meta = _checkpoint_state(self.cfg.policy.path, self.cfg.policy.target_box)
         net = PolicyNet(meta.hidden)
         net.load_state_dict(state)
         return net
@@ -130,13 +130,13 @@ class Trainer:
         saved as policy_bc.npz with bc.csv (per epoch) and bc.json (summary). A run stopped after it reloads
         policy_bc.npz rather than cloning again (the same bits: its streams derive from the condition seed)."""
         if (self.path / BC_POLICY).is_file():
-            self.policy.load_state_dict(_checkpoint_state(self.path / BC_POLICY)[0])
+            self.policy.load_state_dict(_checkpoint_state(self.path / BC_POLICY, self.cfg.policy.target_box)[0])
             return
         (self.path / BC_CSV).unlink(missing_ok=True)
         demos, rounds, fit, fit_s, fitted = None, [], [], 0.0, 0
         for k in range(self.tc.dagger_rounds + 1):
             if k:  # the clone so far acts, kept so that a resume can replay this round
-                weights, meta = torch_weights(self.policy), PolicyMeta(hidden=self.cfg.policy.hidden)
+                weights, meta = torch_weights(self.policy), PolicyMeta.of(self.cfg.policy)
                 _atomic(self.path / BC_ROUND.format(k), lambda p, w=weights, m=meta: save_checkpoint(p, w, m))
             new = self._round(k)
             demos = new if demos is None else demos + new
@@ -158,7 +158,7 @@ class Trainer:
                    **{k: fit[-1][k] for k in ("loss", "accuracy", "holdout_accuracy")}}
         self.wall_s += demos.collect_s + fit_s
         _atomic(self.path / BC_SUMMARY, lambda p: Path(p).write_text(json.dumps(summary, indent=2) + "\n"))
-        meta = PolicyMeta(hidden=self.cfg.policy.hidden, topology=self.cfg.topology.name, training_seed=self.seed,
+        meta = PolicyMeta.of(self.cfg.policy, topology=self.cfg.topology.name, training_seed=self.seed,
                           extra={"env_steps": 0, "run_id": self.record.run_id, "bc": summary})
         _atomic(self.path / BC_POLICY, lambda p: save_checkpoint(p, torch_weights(self.policy), meta))
         self.record.event("behaviour_cloned", 0, **summary)
@@ -250,10 +250,10 @@ class Trainer:
     # --- checkpoints -----------------------------------------------------------------------------------
 
     def numpy_policy(self) -> NumpyPolicy:
-        return NumpyPolicy(torch_weights(self.policy), PolicyMeta(hidden=self.cfg.policy.hidden))
+        return NumpyPolicy(torch_weights(self.policy), PolicyMeta.of(self.cfg.policy))
 
     def meta(self) -> PolicyMeta:
-        return PolicyMeta(hidden=self.cfg.policy.hidden, topology=self.cfg.topology.name, training_seed=self.seed,
+        return PolicyMeta.of(self.cfg.policy, topology=self.cfg.topology.name, training_seed=self.seed,
                           extra={"env_steps": self.env_steps, "updates": self.update_idx, "episodes": self.episodes,
                                  "run_id": self.record.run_id, "wall_s": round(self.wall_s, 1),
                                  "config": config_to_dict(self.cfg), "curve": self.curve,
@@ -304,9 +304,9 @@ class Trainer:
                 writer.writerow({k: _fmt(v) for k, v in row.items()})
 
 
-def _checkpoint_state(path) -> tuple[dict, PolicyMeta]:
+def _checkpoint_state(path, target_box: str | None = None) -> tuple[dict, PolicyMeta]:
     """A checkpoint as a torch state dict, and its metadata."""
-    weights, meta = load_checkpoint(path)
+    weights, meta = load_checkpoint(path, target_box)
     return {k: torch.from_numpy(v.copy()) for k, v in weights.items()}, meta
 
 
