@@ -7,7 +7,7 @@ on) with the clone, the trained policy, the scripted baseline and the random pol
 Then every checkpoint plays those seeds in the distributed fleet (the paper grid, `zenfleet grid
 configs/grids/paper.toml`).
 Usage: python scripts/train_policies.py [--steps 200000] [--eval-every 100000] [--only mh_h128] [--skip-fleet]
-       [--init bc|fresh] [--out policies]
+       [--init bc|fresh] [--out policies] [--target-box nearest|assigned]
 
 `--scale` instead trains MH at every H of the scale sweep (configs/grids/scale.toml, 32-4096) into
 <out>/scale/, with one reduced budget for every size (SCALE: what fits H = 4096 on a 2-core machine in about an

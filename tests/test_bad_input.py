@@ -51,6 +51,11 @@ def fx(tmp_path_factory) -> Path:
     for name, text in {**GRID_FILES, **TABLES}.items():
         (root / name).write_text(text)
     (root / "list.json").write_text("[]")
+    from zenfleet.policy.checkpoint import PolicyMeta, save_checkpoint, torch_weights
+    from zenfleet.policy.network import init_policy
+
+    save_checkpoint(root / "v1.npz", torch_weights(init_policy(8, 0)), PolicyMeta(hidden=8, obs_layout_version=1))
+    (root / "grid_v1.toml").write_text(GRID_OK.replace('policy = "baseline"', f'policy = "{root / "v1.npz"}"'))
     # Refused by zenoh before it binds anything (an empty endpoint list would listen on the default port).
     (root / "badmode.json").write_text(json.dumps({"mode": "nonsense", "listen": {"endpoints": ["tcp/127.0.0.1:0"]}}))
     return root
@@ -77,6 +82,8 @@ IN_PROCESS = [
     (["run", "--set", "world.n_robots=2000"], "world.n_robots"),
     (["run", "--set", "fleet.startup_timeout_s=inf"], "fleet.startup_timeout_s"),
     (["run", "--policy", "{T}/missing.npz"], "policy.path"),
+    (["run", "--policy", "{F}/v1.npz", "--set", 'policy.target_box="assigned"'], "policy.target_box"),
+    (["sim", "--policy", "{F}/v1.npz", "--set", 'policy.target_box="assigned"'], "policy.target_box"),
     (["sim", "--seconds", "inf"], "--seconds"),
     (["sim", "--seconds", "1e300"], "--seconds"),
     (["sim", "--seed", "-1"], "--seed"),
@@ -103,12 +110,14 @@ IN_PROCESS = [
     (["train", "--set", "train.policy_lr=inf"], "train.policy_lr"),
     (["train", "--run-id", "a/b"], "--run-id"),
     (["train", "--resume", "{T}/nothing"], "--resume"),
+    (["train", "--set", 'policy.path="{F}/v1.npz"', "--set", 'policy.target_box="assigned"'], "policy.target_box"),
     (["grid", "{T}/missing.toml"], "missing.toml"),
     (["grid", "{F}/malformed.toml"], "malformed.toml"),
     (["grid", "{F}/grid_unknown.toml"], "grid.bogus"),
     (["grid", "{F}/grid_nan.toml"], "grid.seconds"),
     (["grid", "{F}/grid_huge.toml"], "grid.replicates"),
     (["grid", "{F}/grid_template.toml"], "grid.policy"),
+    (["grid", "{F}/grid_v1.toml", "--set", "set=['policy.target_box=\"assigned\"']"], "policy.target_box"),
     (["grid", "{F}/grid_name.toml"], "grid.name"),
     (["grid", "{F}/grid_sweep.toml"], "grid.sweeps.0.values.1"),
     (["grid", "{F}/grid_ok.toml", "--jobs", "-1"], "--jobs"),

@@ -74,8 +74,10 @@ def resolve_config(args: argparse.Namespace, extra: list[tuple[str, str]] = ()) 
         with flags_named({"world.episode_steps": "--seconds"}):
             steps = cfg.world.steps_for(args.seconds)
         cfg = with_flags(args, [("--seconds", f"world.episode_steps={steps}")])
-    if cfg.policy.kind == "network" and cfg.policy.path and not Path(cfg.policy.path).is_file():
-        raise ConfigError("policy.path", f"checkpoint not found: {cfg.policy.path}")
+    if cfg.policy.kind == "network" and cfg.policy.path:
+        from zenfleet.policy.checkpoint import check_checkpoint
+
+        check_checkpoint(cfg.policy.path, cfg.policy.target_box)
     from zenfleet.topologies import build_topology
 
     build_topology(cfg.topology, cfg.world.n_robots)  # a bad custom file fails here, before anything runs

@@ -38,10 +38,11 @@ def _rows(path: Path) -> list[dict]:
 
 
 def test_a_training_run_leaves_a_checkpoint_robots_can_load(tmp_path):
-    result, run = _train(tmp_path, [*TINY, "train.steps=80"])
+    result, run = _train(tmp_path, [*TINY, "train.steps=80", 'policy.target_box="assigned"'])
     assert result["env_steps"] == 80 and result["updates"] == 2
-    weights, meta = load_checkpoint(run / "policy.npz")
+    weights, meta = load_checkpoint(run / "policy.npz", "assigned")
     assert meta.hidden == 16 and meta.topology == "mh" and meta.training_seed == result["condition_seed"]
+    assert meta.obs_layout_version == 2  # trained on the assigned box: a run must see the same observation
     assert meta.extra["env_steps"] == 80 and meta.extra["config"]["world"]["n_robots"] == 4
     assert [c["env_steps"] for c in meta.extra["curve"]] == [0, 40, 80]  # evaluated at the start, every 40, end
     train = _rows(run / "train.csv")

@@ -15,6 +15,7 @@ from zenfleet.config import ConfigError, config_from_dict, load_config
 from zenfleet.config.errors import FRACTION, POSITIVE, SEED, Range, require, require_int
 from zenfleet.config.schema import HIDDEN
 from zenfleet.fleet import fleet_processes
+from zenfleet.policy.checkpoint import check_checkpoint
 from zenfleet.sim import POLICY_KINDS
 
 TOPOLOGIES = ("fc", "ring", "sw", "sw4", "mh", "rgg")
@@ -197,8 +198,8 @@ def check_plans(grid: GridConfig, plans: list[RunPlan], base_dir: Path = Path(".
         except ConfigError as exc:
             key = "grid.seconds" if exc.key == "world.episode_steps" else exc.key
             raise ConfigError(key, f"{exc.message} (run {plan.name})") from None
-        if plan.policy not in POLICY_KINDS and not Path(plan.policy).is_file():
-            raise ConfigError("grid.policy", f"checkpoint not found: {plan.policy} (run {plan.name})")
+        if plan.policy not in POLICY_KINDS:
+            check_checkpoint(plan.policy, cfg.policy.target_box, "grid.policy", f" (run {plan.name})")
         cpus[plan.name] = grid.cpus_per_run or (fleet_processes(cfg) if grid.mode == "fleet" else 1.0)
     return cpus
 

@@ -79,6 +79,19 @@ def load_checkpoint(path: str | Path, target_box: str | None = None) -> tuple[di
     return weights, meta
 
 
+def check_checkpoint(path: str | Path, target_box: str, key: str = "policy.path", context: str = "") -> None:
+    """Before a run starts: a ConfigError (at `key`, or at policy.target_box for the other observation; `context`
+    appended) unless `path` is a checkpoint this build can run on target_box's observation."""
+    if not Path(path).is_file():
+        raise ConfigError(key, f"checkpoint not found: {path}{context}")
+    try:
+        load_checkpoint(path, target_box)
+    except ConfigError as exc:
+        raise ConfigError(exc.key, f"{exc.message}{context}") from None
+    except ValueError as exc:
+        raise ConfigError(key, f"{exc}{context}") from None
+
+
 def torch_weights(net) -> dict[str, np.ndarray]:
     """A PolicyNet's state as float32 arrays (the checkpoint's weights)."""
     return {k: v.detach().cpu().numpy().astype(np.float32) for k, v in net.state_dict().items()}

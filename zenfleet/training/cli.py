@@ -73,8 +73,10 @@ def resolve(args: argparse.Namespace) -> Config:
             raise ConfigError("--resume", f"no training run at {args.resume}")
         args.config = str(Path(args.resume) / CONFIG)
     cfg = with_flags(args, shorthand)
-    if cfg.policy.path and not Path(cfg.policy.path).is_file():
-        raise ConfigError("policy.path", f"checkpoint not found: {cfg.policy.path}")
+    if cfg.policy.path:
+        from zenfleet.policy.checkpoint import check_checkpoint
+
+        check_checkpoint(cfg.policy.path, cfg.policy.target_box)
     from zenfleet.topologies import build_topology
 
     build_topology(cfg.topology, cfg.world.n_robots)
