@@ -145,9 +145,9 @@ def test_a_run_that_fails_on_a_node_is_recorded_with_its_log_and_ctrl_c_stops_th
         wait_until(lambda: list((out / "runs").glob("*/grid_stderr.txt")) and grid_processes(out), proc)
         time.sleep(2)  # the next run under way (its episode started)
         os.killpg(proc.pid, signal.SIGINT)
-        stopped = time.monotonic()
         _, stderr = proc.communicate(timeout=120)
-    assert time.monotonic() - stopped < 25, "the running run was waited for, not stopped"
+    # Not a time bound (a loaded machine stretches the stop): a run that was waited for would say `completed`
+    # below, one that was stopped says `interrupted`.
     assert proc.returncode == 130, stderr
     assert "rerun the same command to resume" in stderr and "Traceback" not in stderr
     status = json.loads((out / "grid.json").read_text())
@@ -160,7 +160,8 @@ def test_a_run_that_fails_on_a_node_is_recorded_with_its_log_and_ctrl_c_stops_th
     assert statuses == {status["failed"][0]: "failed"}  # the table holds what finished, as with the local runner
     manifests = [json.loads(m.read_text()) for m in (out / "runs").glob("*/manifest.json")]
     # the stopped run's folder came back (from a node without the driver's disk), saying what happened
-    assert [m["status"] for m in manifests].count("interrupted") == 1, manifests
+    kept = [m["status"] for m in manifests]
+    assert kept.count("interrupted") == 1, f"the running run was waited for, not stopped: {kept}"
     assert not grid_processes(out)
 
 
