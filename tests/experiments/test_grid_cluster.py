@@ -135,10 +135,11 @@ def test_a_node_killed_mid_grid_has_its_run_retried_and_leaves_no_process(tmp_pa
 @pytest.mark.slow
 def test_a_run_that_fails_on_a_node_is_recorded_with_its_log_and_ctrl_c_stops_the_rest(tmp_path,
                                                                                         ray_cluster_factory):
-    """Runs of 3000 s episodes (a minute each here): Ctrl-C must stop the running one, not wait for it."""
+    """Runs of 30 000 s episodes (minutes each here, the 3000 s of before took 10 s once the robot core was
+    compiled): Ctrl-C must stop the running one, not wait for it."""
     cluster = ray_cluster_factory((1,), private_fs=(True,))  # stopped runs come back even from a private disk
     out = tmp_path / "ray"
-    args = ("--mode", "twin", "--set", "seconds=3000.0", "--out", str(out), "--cluster", cluster.address)
+    args = ("--mode", "twin", "--set", "seconds=30000.0", "--out", str(out), "--cluster", cluster.address)
     with driver(*args, env=cluster.env) as proc:
         wait_until(lambda: grid_processes(out), proc)
         os.kill(grid_processes(out)[0], signal.SIGKILL)  # the run itself dies: a failed run, not a lost node
