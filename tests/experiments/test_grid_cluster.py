@@ -135,20 +135,19 @@ def test_a_node_killed_mid_grid_has_its_run_retried_and_leaves_no_process(tmp_pa
 @pytest.mark.slow
 def test_a_run_that_fails_on_a_node_is_recorded_with_its_log_and_ctrl_c_stops_the_rest(tmp_path,
                                                                                         ray_cluster_factory):
-    """Runs of 30 000 s episodes (minutes each here, the 3000 s of before took 10 s once the robot core was
-    compiled): Ctrl-C must stop the running one, not wait for it."""
+    """Runs of 3000 s episodes (a minute each here): Ctrl-C must stop the running one, not wait for it."""
     cluster = ray_cluster_factory((1,), private_fs=(True,))  # stopped runs come back even from a private disk
     out = tmp_path / "ray"
-    args = ("--mode", "twin", "--set", "seconds=30000.0", "--out", str(out), "--cluster", cluster.address)
+    args = ("--mode", "twin", "--set", "seconds=3000.0", "--out", str(out), "--cluster", cluster.address)
     with driver(*args, env=cluster.env) as proc:
         wait_until(lambda: grid_processes(out), proc)
         os.kill(grid_processes(out)[0], signal.SIGKILL)  # the run itself dies: a failed run, not a lost node
         wait_until(lambda: list((out / "runs").glob("*/grid_stderr.txt")) and grid_processes(out), proc)
         time.sleep(2)  # the next run under way (its episode started)
         os.killpg(proc.pid, signal.SIGINT)
+        stopped = time.monotonic()
         _, stderr = proc.communicate(timeout=120)
-    # Not a time bound (a loaded machine stretches the stop): a run that was waited for would say `completed`
-    # below, one that was stopped says `interrupted`.
+    assert time.monotonic() - stopped < 25, "the running run was waited for, not stopped"
     assert proc.returncode == 130, stderr
     assert "rerun the same command to resume" in stderr and "Traceback" not in stderr
     status = json.loads((out / "grid.json").read_text())
@@ -161,8 +160,7 @@ def test_a_run_that_fails_on_a_node_is_recorded_with_its_log_and_ctrl_c_stops_th
     assert statuses == {status["failed"][0]: "failed"}  # the table holds what finished, as with the local runner
     manifests = [json.loads(m.read_text()) for m in (out / "runs").glob("*/manifest.json")]
     # the stopped run's folder came back (from a node without the driver's disk), saying what happened
-    kept = [m["status"] for m in manifests]
-    assert kept.count("interrupted") == 1, f"the running run was waited for, not stopped: {kept}"
+    assert [m["status"] for m in manifests].count("interrupted") == 1, manifests
     assert not grid_processes(out)
 
 
