@@ -34,6 +34,8 @@ from zenfleet.experiments.spec import load_grid  # noqa: E402  # the script runs
 TOPOLOGIES = ("fc", "ring", "sw", "mh")
 HIDDEN = (32, 128, 512)
 FLEET_SEEDS = (2000, 2001, 2002, 2003, 2004)
+# The twin evaluation: the fleet's five seeds first (the issue's bar), then fifteen more (its SE is about half)
+TWIN_SEEDS = tuple(range(2000, 2020))
 # The scale sweep's budget, the same at every H (a smaller clone and 16 000 env steps of PPO, not 200 000)
 SCALE = {"steps": 16_000, "bc_episodes": 16, "bc_epochs": 5}
 
@@ -91,6 +93,12 @@ def _wall_s(run: Path) -> float | None:
         return None
 
 
+def _bc_rule() -> dict:
+    """The clone's fitting rule, recorded per condition: a condition fitted under another is trained again."""
+    tc = _defaults().train
+    return {"bc_epochs": tc.bc_epochs, "bc_patience": tc.bc_patience}
+
+
 def _defaults():
     from zenfleet.config import load_config
 
@@ -98,9 +106,10 @@ def _defaults():
 
 
 def twin_eval(name: str, topology: str, out: Path, cache: dict, target_box: str) -> dict:
-    """Seeds 2000-2004 in the twin, 300 s each: the clone before PPO, the trained policy, and (once per
+    """Seeds 2000-2019 in the twin, 300 s each: the clone before PPO, the trained policy, and (once per
     topology, in `cache`) the scripted baseline and the random policy on the same seeds (whose controllers do
-    not read the observation, so target_box does not change them)."""
+    not read the observation, so target_box does not change them). `mean` is over the first five seeds (the
+    fleet's), `mean_20` over all twenty."""
     from zenfleet.config import load_config
     from zenfleet.policy.runtime import NumpyPolicy
     from zenfleet.training.evaluate import evaluate, summarise
@@ -108,12 +117,13 @@ def twin_eval(name: str, topology: str, out: Path, cache: dict, target_box: str)
     def play(kind: str, path: Path | None = None) -> dict:
         cfg = load_config(None, [f"topology.name={topology}", f"policy.kind={kind}",
                                  f'policy.target_box="{target_box}"'])
-        results = evaluate(cfg, NumpyPolicy.load(path, target_box) if path else None, FLEET_SEEDS, n_threads=2)
-        return {"mean": summarise(results), "transport": [r["transport"] for r in results],
+        results = evaluate(cfg, NumpyPolicy.load(path, target_box) if path else None, TWIN_SEEDS, n_threads=2)
+        return {"mean": summarise(results[:len(FLEET_SEEDS)]), "mean_20": summarise(results),
+                "seeds": list(TWIN_SEEDS), "transport": [r["transport"] for r in results],
                 "map_accuracy": [r["map_accuracy"] for r in results], "score": [r["score"] for r in results]}
 
     for kind in ("baseline", "random"):
-        if kind not in cache.setdefault(topology, {}):
+        if cache.setdefault(topology, {}).get(kind, {}).get("seeds") != list(TWIN_SEEDS):
             cache[topology][kind] = play(kind)
     result = {"ppo": play("network", out / f"{name}.npz")}
     if (out / f"{name}.bc.npz").is_file():
@@ -191,14 +201,16 @@ def main() -> int:
         entry = summary["conditions"].get(name, {})
         if (not (runs / name / "manifest.json").is_file() and (out / f"{name}.npz").is_file()
                 and entry.get("training", {}).get("env_steps") == args.steps and "twin_eval" in entry
-                and entry.get("target_box", "nearest") == target_box):
+                and entry.get("target_box", "nearest") == target_box and entry.get("bc_rule") == _bc_rule()):
             print(f"{name}: trained and evaluated in {out} already (its run folder is gone)", file=sys.stderr)
             continue
         trained = train(name, topology, int(hidden), args.steps, args.eval_every, runs, out, args.init,
                         (f'policy.target_box="{target_box}"',))
         entry = summary["conditions"].setdefault(name, {})
-        entry.update({"topology": topology, "hidden": int(hidden), "target_box": target_box, "training": trained})
-        if "twin_eval" not in entry or entry["twin_eval"].get("env_steps") != trained.get("env_steps"):
+        entry.update({"topology": topology, "hidden": int(hidden), "target_box": target_box, "training": trained,
+                      "bc_rule": _bc_rule()})
+        if ("twin_eval" not in entry or entry["twin_eval"].get("env_steps") != trained.get("env_steps")
+                or entry["twin_eval"]["ppo"].get("seeds") != list(TWIN_SEEDS)):
             entry["twin_eval"] = {"env_steps": trained.get("env_steps"),
                                   **twin_eval(name, topology, out, summary.setdefault("reference", {}), target_box)}
         summary_path.write_text(json.dumps(summary, indent=2) + "\n")
@@ -206,7 +218,9 @@ def main() -> int:
         ref = summary["reference"][topology]
         print(f"{name}: boxes clone {ev.get('clone', {}).get('mean', {}).get('transport')}, ppo "
               f"{ev['ppo']['mean']['transport']}, baseline {ref['baseline']['mean']['transport']}; map ppo "
-              f"{ev['ppo']['mean']['map_accuracy']:.1f}, random {ref['random']['mean']['map_accuracy']:.1f}",
+              f"{ev['ppo']['mean']['map_accuracy']:.1f}, random {ref['random']['mean']['map_accuracy']:.1f}; "
+              f"20 seeds: boxes clone {ev.get('clone', {}).get('mean_20', {}).get('transport')}, ppo "
+              f"{ev['ppo']['mean_20']['transport']}, baseline {ref['baseline']['mean_20']['transport']}",
               file=sys.stderr)
     if not args.skip_fleet:
         name = "grid-paper" if args.grid_mode == "fleet" else "grid-paper-twin"

@@ -43,15 +43,45 @@ def test_cloning_fits_a_rule_and_reports_the_held_out_episodes():
     obs = rng.normal(size=(4000, 81)).astype(np.float32)
     actions = obs[:, :5].argmax(axis=1).astype(np.int64)  # a rule the network can learn
     demos = Demonstrations(obs, actions, np.repeat(np.arange(8), 500).astype(np.int32), np.zeros(8), 1.0)
-    cfg = load_config(None, ["train.bc_epochs=30", "train.bc_minibatch=256", "train.bc_holdout=4"])
+    cfg = load_config(None, ["train.bc_epochs=30", "train.bc_minibatch=256", "train.bc_holdout=4",
+                             "train.bc_patience=0"])
     torch.manual_seed(0)
     policy = init_policy(32, 0)
     rows = clone(policy, demos, cfg, np.random.default_rng(1))
     assert [r["epoch"] for r in rows] == list(range(1, 31))
+    assert [r["best"] for r in rows] == [0] * 29 + [1]  # no early stopping: the last pass is kept
     assert rows[-1]["loss"] < rows[0]["loss"] and rows[-1]["accuracy"] > 0.9
     # episodes 3 and 7, never fitted: far above chance (0.2), below the fitted accuracy (81 noisy inputs)
     assert 0.6 < rows[-1]["holdout_accuracy"] < rows[-1]["accuracy"]
     assert action_shares(actions) == pytest.approx([0.2] * 5, abs=0.03)
+
+
+def test_early_stopping_ends_the_fit_when_the_held_out_loss_stops_improving_and_keeps_the_best_pass():
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(1600, 81)).astype(np.float32)
+    actions = rng.integers(0, 5, size=1600)  # labels with no rule: past the prior, fitting them only memorises
+    demos = Demonstrations(obs, actions, np.repeat(np.arange(8), 200).astype(np.int32), np.zeros(8), 1.0)
+    cfg = load_config(None, ["train.bc_epochs=500", "train.bc_minibatch=64", "train.bc_holdout=4",
+                             "train.bc_patience=3", "policy.hidden=128"])
+    torch.manual_seed(0)
+    policy = init_policy(128, 0)
+    rows = clone(policy, demos, cfg, np.random.default_rng(1))
+    held_loss = [r["holdout_loss"] for r in rows]
+    best = int(np.argmin(held_loss))
+    assert len(rows) == best + 1 + 3 < 500  # stopped three passes after the best one
+    assert all(loss >= held_loss[best] for loss in held_loss[best + 1:])
+    assert [r["best"] for r in rows] == [int(i == best) for i in range(len(rows))]
+    held = demos.episode % 4 == 3
+    with torch.no_grad():  # the policy holds the best pass's weights, not the last pass's
+        kept = float(torch.nn.functional.cross_entropy(policy(torch.from_numpy(obs[held])),
+                                                        torch.from_numpy(actions[held])))
+    assert kept == pytest.approx(held_loss[best], rel=1e-5) and kept < held_loss[-1]
+
+
+def test_early_stopping_without_held_out_episodes_is_refused_by_name():
+    with pytest.raises(ConfigError, match="train.bc_patience"):
+        load_config(None, ["train.bc_holdout=1", "train.bc_patience=5"])
+    assert load_config(None, ["train.bc_holdout=1", "train.bc_patience=0"]).train.bc_patience == 0
 
 
 def test_ppo_starts_from_the_clone_and_a_resume_reloads_it(tmp_path):

@@ -253,7 +253,11 @@ class TrainConfig:
                  "baseline's demonstrations on this topology (behaviour cloning; policy.path must be empty)")
     bc_episodes: int = setting(48, "bc: demonstration episodes of the baseline (of train.episode_steps)",
                                rule=Range(1, 100_000, integer=True), unit="episodes")
-    bc_epochs: int = setting(20, "bc: passes over the demonstrations", rule=Range(1, 10_000, integer=True))
+    bc_epochs: int = setting(200, "bc: at most this many passes over the demonstrations",
+                             rule=Range(1, 10_000, integer=True))
+    bc_patience: int = setting(10, "bc: early stopping: the fit ends once the held-out loss has not improved for "
+                                   "this many passes, and keeps the weights of its best pass (0: all bc_epochs, "
+                                   "the last weights)", rule=Range(0, 10_000, integer=True), unit="epochs")
     bc_lr: float = setting(1e-3, "bc: Adam's rate for the cross-entropy fit", rule=RATE)
     bc_minibatch: int = setting(1024, "bc: robot steps per minibatch", rule=Range(1, MAX_AGENT_SAMPLES, integer=True),
                                 unit="agent samples")
@@ -293,6 +297,8 @@ class TrainConfig:
         require(self.n_envs % self.workers == 0, "workers",
                 f"must divide n_envs (the fleets are split between the workers): {self.n_envs} by {self.workers}")
         require(1 <= len(self.eval_seeds) <= 1000, "eval_seeds", f"needs 1 to 1000 seeds (got {len(self.eval_seeds)})")
+        require(self.bc_patience == 0 or self.bc_holdout > 1, "bc_patience",
+                "early stopping needs held-out episodes: set train.bc_holdout above 1, or train.bc_patience=0")
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, replace
 
@@ -96,15 +97,17 @@ def collect_demonstrations(cfg: Config, episodes: int, rng: np.random.Generator,
 
 
 def clone(policy: nn.Module, demos: Demonstrations, cfg: Config, rng: np.random.Generator) -> list[dict]:
-    """Fit `policy` to the demonstrations by cross-entropy (Adam at train.bc_lr, train.bc_epochs passes in
-    minibatches of train.bc_minibatch robot steps). Every train.bc_holdout-th episode is held out: its
-    accuracy says whether the clone generalises or memorises. Returns one row of statistics per epoch."""
+    """Fit `policy` to the demonstrations by cross-entropy (Adam at train.bc_lr, at most train.bc_epochs passes
+    in minibatches of train.bc_minibatch robot steps). Every train.bc_holdout-th episode is held out: its loss
+    stops the fit once it has not improved for train.bc_patience passes, and the policy keeps the weights of its
+    best pass (the same rule for every condition, rather than an epoch count that suits one size). Returns one
+    row of statistics per pass, the kept one marked `best`."""
     tc = cfg.train
     held = (demos.episode % tc.bc_holdout == tc.bc_holdout - 1) & (tc.bc_holdout > 1)
     x, y = torch.from_numpy(demos.obs[~held]), torch.from_numpy(demos.actions[~held])
     xh, yh = torch.from_numpy(demos.obs[held]), torch.from_numpy(demos.actions[held])
     opt = torch.optim.Adam(policy.parameters(), lr=tc.bc_lr)
-    rows = []
+    rows, best, best_state = [], None, None
     for epoch in range(tc.bc_epochs):
         t0 = time.perf_counter()
         policy.train()
@@ -124,9 +127,23 @@ def clone(policy: nn.Module, demos: Demonstrations, cfg: Config, rng: np.random.
         holdout_loss, holdout_accuracy = _held_out(policy, xh, yh)
         rows.append({"epoch": epoch + 1, "loss": loss_sum / len(y), "accuracy": correct / len(y),
                      "holdout_loss": holdout_loss, "holdout_accuracy": holdout_accuracy,
-                     "samples_per_s": round(len(y) / max(fit_s, 1e-9), 1)})
+                     "samples_per_s": round(len(y) / max(fit_s, 1e-9), 1), "best": 0})
+        if not tc.bc_patience or not len(yh):
+            continue
+        if best is None or holdout_loss < rows[best]["holdout_loss"]:
+            best, best_state = epoch, copy.deepcopy(policy.state_dict())
+        elif epoch - best >= tc.bc_patience:
+            break
+    if best_state is not None:
+        policy.load_state_dict(best_state)
+    rows[len(rows) - 1 if best is None else best]["best"] = 1
     policy.eval()
     return rows
+
+
+def best_fit(rows: list[dict]) -> dict:
+    """The row of the pass whose weights the clone kept."""
+    return next(r for r in rows if r["best"])
 
 
 def action_shares(actions: np.ndarray) -> list[float]:

@@ -21,7 +21,7 @@ from zenfleet.policy.runtime import NumpyPolicy
 from zenfleet.robot_io.observation_spec import OBS_DIM
 from zenfleet.run_record import RunRecord
 from zenfleet.training.evaluate import SUMMARY, evaluate, summarise
-from zenfleet.training.imitation import action_shares, clone, collect_demonstrations
+from zenfleet.training.imitation import action_shares, best_fit, clone, collect_demonstrations
 from zenfleet.training.ppo import condition_seed, init_critic, lr_factor, make_optimizer, state_dim, update
 from zenfleet.training.rollout import Collectors, worker_rng
 
@@ -31,7 +31,7 @@ BC_POLICY = "policy_bc.npz"  # train.init = "bc": the cloned policy PPO starts f
 BC_CSV = "bc.csv"
 BC_SUMMARY = "bc.json"
 BC_ROUND = "policy_bc_round{}.npz"  # the clone that acted in DAgger round k (kept: a resume replays the rounds)
-BC_COLUMNS = ("round", "epoch", "loss", "accuracy", "holdout_loss", "holdout_accuracy", "samples_per_s")
+BC_COLUMNS = ("round", "epoch", "loss", "accuracy", "holdout_loss", "holdout_accuracy", "samples_per_s", "best")
 TRAIN_CSV = "train.csv"
 EVAL_CSV = "eval.csv"
 TRAIN_COLUMNS = ("update", "env_steps", "agent_steps", "episodes", "wall_s", "env_steps_per_s", "collect_s",
@@ -147,7 +147,7 @@ class Trainer:
             minibatch_order = np.random.default_rng([self.seed, 4] if k == 0 else [self.seed, 4, k])
             fit = [{"round": k, **r} for r in clone(self.policy, demos, self.cfg, minibatch_order)]
             fit_s += time.perf_counter() - t0
-            fitted += len(demos.actions) * self.tc.bc_epochs
+            fitted += len(demos.actions) * len(fit)
             self._append(BC_CSV, BC_COLUMNS, fit)
         self.demos = demos
         summary = {"episodes": len(demos.boxes), "samples": len(demos.actions),
@@ -155,7 +155,8 @@ class Trainer:
                    "rounds": rounds, "collect_s": round(demos.collect_s, 2),
                    "demo_samples_per_s": round(demos.samples_per_s, 1), "fit_s": round(fit_s, 2),
                    "bc_samples_per_s": round(fitted / max(fit_s, 1e-9), 1),
-                   **{k: fit[-1][k] for k in ("loss", "accuracy", "holdout_accuracy")}}
+                   "epochs_done": len(fit), "best_epoch": best_fit(fit)["epoch"],
+                   **{k: best_fit(fit)[k] for k in ("loss", "accuracy", "holdout_loss", "holdout_accuracy")}}
         self.wall_s += demos.collect_s + fit_s
         _atomic(self.path / BC_SUMMARY, lambda p: Path(p).write_text(json.dumps(summary, indent=2) + "\n"))
         meta = PolicyMeta.of(self.cfg.policy, topology=self.cfg.topology.name, training_seed=self.seed,
@@ -165,8 +166,8 @@ class Trainer:
         if self.show:
             print(f"behaviour cloning: {summary['samples']:,} baseline robot steps ({summary['episodes']} episodes, "
                   f"{summary['baseline_boxes_mean']:.2f} boxes each) in {summary['collect_s']:.0f} s, fitted in "
-                  f"{summary['fit_s']:.0f} s: accuracy {summary['accuracy']:.3f}, held out "
-                  f"{summary['holdout_accuracy']}", file=sys.stderr)
+                  f"{summary['fit_s']:.0f} s ({summary['epochs_done']} passes, kept pass {summary['best_epoch']}): "
+                  f"accuracy {summary['accuracy']:.3f}, held out {summary['holdout_accuracy']}", file=sys.stderr)
 
     def _round(self, k: int):
         """Demonstration round k: the baseline's own episodes (k = 0) or a DAgger round with the clone kept for
