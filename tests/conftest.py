@@ -56,6 +56,24 @@ def alive() -> Callable[[int], bool]:
     return _alive
 
 
+def _cmdlines() -> list[tuple[int, bytes]]:
+    """(pid, command line as NUL-separated bytes) of every process this user can see."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                found.append((int(entry), open(f"/proc/{entry}/cmdline", "rb").read()))
+            except OSError:
+                continue
+    return found
+
+
+@pytest.fixture(scope="session")
+def cmdlines() -> Callable[[], list[tuple[int, bytes]]]:
+    """cmdlines(): (pid, NUL-separated command line) of every running process, to find what a test started."""
+    return _cmdlines
+
+
 def _said(proc: subprocess.Popen) -> str:
     """What an exited process left on its pipes, if any can be read in a few seconds (a child that outlived
     it may hold them open)."""
@@ -199,16 +217,7 @@ class RayTestCluster:
 
     def processes(self) -> list[int]:
         """Processes still running whose command line names this cluster's temporary folder."""
-        found = []
-        for entry in os.listdir("/proc"):
-            if entry.isdigit():
-                try:
-                    cmdline = open(f"/proc/{entry}/cmdline", "rb").read()
-                except OSError:
-                    continue
-                if self.temp_dir.encode() in cmdline:
-                    found.append(int(entry))
-        return found
+        return [pid for pid, cmdline in _cmdlines() if self.temp_dir.encode() in cmdline]
 
     def shutdown(self) -> None:
         import shutil

@@ -1,14 +1,17 @@
-"""zenfleet.cluster's pure parts: Ray addresses, run-folder archives, and the one-node `local` cluster."""
+"""zenfleet.cluster: Ray addresses, run-folder archives, and the grid's stop reaching runs on a real cluster."""
 
 from __future__ import annotations
 
 import io
+import json
 import os
 import tarfile
+import time
+from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from zenfleet.cluster import ClusterError, _reachable, check_address, pack, unpack
+from zenfleet.cluster import ClusterError, RayRuns, _reachable, check_address, connect, pack, unpack
 from zenfleet.proc import free_port
 
 
@@ -63,3 +66,34 @@ def test_archives_with_links_devices_or_absolute_paths_are_refused(tmp_path, mak
     with pytest.raises(tarfile.TarError, match="refused archive member"):
         unpack(evil.getvalue(), tmp_path / "evil")
     assert not (tmp_path / "evil" / "link").exists() and not os.path.exists("/tmp/zf-outside.txt")
+
+
+@pytest.mark.slow
+def test_the_grid_stop_reaches_a_running_and_a_queued_run_without_any_cancel(tmp_path, ray_cluster_factory,
+                                                                             cmdlines):
+    """Ray's cancel is best effort (one that reaches a task as it starts is lost): the stop flag alone must stop
+    the running run, which comes back saying interrupted, and keep the queued one from starting."""
+    cluster = ray_cluster_factory((1,))  # one CPU: the second run waits for the first
+    grid_dir = tmp_path / "grid"
+
+    def argv(name: str) -> list[str]:
+        return ["sim", "--out", str(grid_dir / "runs" / name), "--seed", "1", "--seconds", "30000.0", "--json",
+                "--no-figures"]
+
+    with connect(cluster.address):
+        runs = RayRuns(grid_dir)
+        with ThreadPoolExecutor(2) as pool:
+            first = pool.submit(runs.run, "first", argv("first"), 1.0)
+            deadline = time.monotonic() + 180
+            while not list((grid_dir / "runs" / ".attempts").glob("*/first/manifest.json")):  # under way
+                assert time.monotonic() < deadline and not first.done(), first.result() if first.done() else None
+                time.sleep(0.1)
+            second = pool.submit(runs.run, "second", argv("second"), 1.0)
+            time.sleep(1.0)  # the second is queued on the busy node
+            runs.signal_stop()  # the flag only, as if every cancel had been lost
+            stopped = first.result(timeout=120), second.result(timeout=120)
+    assert [o.returncode for o in stopped] == [None, None], stopped
+    manifest = json.loads((grid_dir / "runs" / "first" / "manifest.json").read_text())
+    assert manifest["status"] == "interrupted", manifest
+    assert "interrupted before it started" in stopped[1].stderr and not (grid_dir / "runs" / "second").exists()
+    assert not [pid for pid, cmdline in cmdlines() if str(grid_dir).encode() in cmdline and b"zenfleet" in cmdline]

@@ -27,6 +27,8 @@ _HOST_PORT = re.compile(r"(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]{1,253}):(?P<
 TOKEN = ".cluster-token"  # in the grid folder: a node that reads the same token shares the driver's filesystem
 PRIVATE_FS_ENV = "ZENFLEET_NODE_PRIVATE_FS"  # "1" on a node: treat it as sharing no files with the driver (copy)
 RUN_RETRIES = 2  # a run whose node or worker died is started again elsewhere this many times
+STOP_POLL_S = 1.0  # a running run asks the grid's stop flag this often
+STOP_FORCE_S = 30.0  # runs not back this long after their grace once the grid stopped: their workers are killed
 WORKER_START_S = 300.0  # rollout workers that have not all started by then cannot be placed
 
 
@@ -115,6 +117,21 @@ def connect(address: str) -> Iterator[ClusterInfo]:
 # --- grid runs as tasks -------------------------------------------------------------------------------------
 
 
+class StopFlag:
+    """A Ray actor (no CPUs, on the driver's node): set once the grid is stopped. Every run reads it before it
+    starts and while it runs, because Ray's cancel is best effort: one that reaches a task as it is being
+    started is lost, and the run would go on to its end (a loaded machine took minutes to stop a grid)."""
+
+    def __init__(self):
+        self._set = False
+
+    def set(self) -> None:
+        self._set = True
+
+    def is_set(self) -> bool:
+        return self._set
+
+
 class RayRuns:
     """Runs of one grid folder as Ray tasks, each asking for its CPUs. A node that sees the grid folder (same
     token) writes into it; any other (or one started with ZENFLEET_NODE_PRIVATE_FS=1) writes a scratch folder
@@ -130,9 +147,11 @@ class RayRuns:
         self.token = os.urandom(16).hex()
         (self.grid_dir / TOKEN).write_text(self.token)
         self._task = ray.remote(execute_run)
+        self._stop = ray.remote(StopFlag).options(num_cpus=0, scheduling_strategy=_here()).remote()
         self._files: dict[str, tuple[str, object]] = {}  # path -> (sha256, object ref of its bytes)
         self._refs: set = set()
         self._lock = threading.Lock()  # _stopping and _refs change together: no run is submitted after stop_all
+        self._back = threading.Condition(self._lock)  # notified as each submitted run comes back
         self._files_lock = threading.Lock()
         self._stopping = False
 
@@ -147,7 +166,7 @@ class RayRuns:
             try:
                 ref = self._task.options(num_cpus=cpus, max_retries=RUN_RETRIES, retry_exceptions=False,
                                          name=f"zenfleet-run-{name}").remote(argv, name, str(self.grid_dir),
-                                                                             self.token, files)
+                                                                             self.token, files, self._stop)
             except (ray.exceptions.RayError, ValueError) as exc:  # the cluster refused the task
                 return RunOutcome(None, f"the cluster refused the run: {exc}", "", False)
             self._refs.add(ref)
@@ -160,6 +179,7 @@ class RayRuns:
         finally:
             with self._lock:
                 self._refs.discard(ref)
+                self._back.notify_all()
         if result["archive"] is not None:
             _replace_folder(self.grid_dir / "runs" / name, lambda folder: unpack(result["archive"], folder))
         return RunOutcome(result["returncode"], result["stderr"], result["node"], result["archive"] is not None)
@@ -172,25 +192,59 @@ class RayRuns:
             return self._files[path]
 
     def stop_all(self) -> None:
-        """Cancel every run: a running one's task stops its process group and returns what the run wrote."""
+        """Stop every run and wait for them to come back: the stop flag, which each run reads, and a cancel, which
+        takes a queued run off the queue at once and interrupts a running one (its task stops its process group
+        and returns what the run wrote). Runs still out STOP_FORCE_S past their grace have their workers killed
+        (their processes die with them), so that a stopped grid always ends."""
+        ray = self._ray
         with self._lock:
             self._stopping = True
             refs = list(self._refs)
+        self.signal_stop()
         for ref in refs:
-            self._ray.cancel(ref)
+            ray.cancel(ref)
+        with self._back:
+            if self._back.wait_for(lambda: not self._refs, timeout=STOP_GRACE_S + STOP_FORCE_S):
+                return
+            left = list(self._refs)
+        for ref in left:
+            ray.cancel(ref, force=True)
+
+    def signal_stop(self) -> None:
+        """Set the stop flag: a run not yet started returns without starting, a running one stops its process
+        group (within STOP_POLL_S) and returns what it wrote, whether or not a cancel reaches its task."""
+        try:
+            self._ray.get(self._stop.set.remote(), timeout=STOP_GRACE_S)
+        except (self._ray.exceptions.RayError, self._ray.exceptions.GetTimeoutError):
+            pass  # the flag's node is gone: the cancels and then the forced stop still end the runs
 
 
-def execute_run(argv: list[str], name: str, grid_dir: str, token: str, files: dict) -> dict:
+def _here():
+    """Soft affinity to the driver's node (which outlives any node it uses), where it is a node of the cluster."""
+    import ray
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    if ray.util.client.ray.is_connected():  # a Ray Client driver is no node: anywhere will do
+        return "DEFAULT"
+    return NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=True)
+
+
+def execute_run(argv: list[str], name: str, grid_dir: str, token: str, files: dict, stop) -> dict:
     """A Ray task: `python -m zenfleet ARGV` on this node, in an attempt folder of its own (a lost attempt's run
     may still be writing), its process group stopped if the task is cancelled (Ray's cancel is a SIGINT in
-    this, the worker's main thread) and killed by the kernel if this worker dies. Returns the exit status,
-    stderr, this node's address and, where this node does not share the grid folder, the run folder as an
-    archive; the folder (shared, or the archive's) holds grid_run.json, written before it is final."""
+    this, the worker's main thread) or the grid's StopFlag `stop` is set, and killed by the kernel if this
+    worker dies. Returns the exit status (None: stopped), stderr, this node's address and, where this node does
+    not share the grid folder, the run folder as an archive; the folder (shared, or the archive's) holds
+    grid_run.json, written before it is final. A run whose grid stopped before it started does not start."""
     import ray
 
+    node = ray.util.get_node_ip_address()
+    stopped = _flag_reader(stop)
+    if stopped():
+        return {"returncode": None, "stderr": "interrupted before it started: the grid was stopped", "node": node,
+                "archive": None}
     private = os.environ.get(PRIVATE_FS_ENV) == "1"
     shared = not private and _reads(Path(grid_dir) / TOKEN) == token
-    node = ray.util.get_node_ip_address()
     scratch = Path(tempfile.mkdtemp(prefix="zenfleet-run-"))
     # named as the run (its folder's name is its run id); shared: under runs/.attempts/, beside the grid's runs
     attempt = (Path(grid_dir) / "runs" / ".attempts" / os.urandom(8).hex() if shared else scratch) / name
@@ -202,7 +256,7 @@ def execute_run(argv: list[str], name: str, grid_dir: str, token: str, files: di
                 local.parent.mkdir(parents=True, exist_ok=True)
                 local.write_bytes(ray.get(ref))
                 ran = [str(local) if a == path else a for a in ran]
-        returncode, stderr = _run_until_cancelled(ran, scratch)
+        returncode, stderr = _run_until_cancelled(ran, scratch, stopped)
         write_grid_run(attempt, argv, node, copied=not shared)
         if shared:
             _replace_folder(Path(grid_dir) / "runs" / name, lambda folder: attempt.rename(folder))
@@ -214,8 +268,23 @@ def execute_run(argv: list[str], name: str, grid_dir: str, token: str, files: di
             shutil.rmtree(attempt.parent, ignore_errors=True)
 
 
-def _run_until_cancelled(argv: list[str], scratch: Path) -> tuple[int | None, str]:
-    """The run's exit status and stderr; a SIGINT meanwhile (Ray's cancel) stops its group (status None)."""
+def _flag_reader(stop):
+    """is_set() of the grid's StopFlag, False where it cannot be read (its node lost: a stopping grid then still
+    reaches this run by its cancel, or by killing this worker)."""
+    import ray
+
+    def stopped() -> bool:
+        try:
+            return bool(ray.get(stop.is_set.remote(), timeout=STOP_POLL_S * 5))
+        except (ray.exceptions.RayError, ray.exceptions.GetTimeoutError):
+            return False
+
+    return stopped
+
+
+def _run_until_cancelled(argv: list[str], scratch: Path, stopped) -> tuple[int | None, str]:
+    """The run's exit status and stderr; a SIGINT meanwhile (Ray's cancel) or `stopped()` turning true (read
+    every STOP_POLL_S) stops its group (status None)."""
     stop = threading.Event()
     try:
         previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -228,10 +297,11 @@ def _run_until_cancelled(argv: list[str], scratch: Path) -> tuple[int | None, st
             try:
                 while not stop.is_set():
                     try:
-                        proc.wait(timeout=0.2)
+                        proc.wait(timeout=STOP_POLL_S)
                         break
                     except subprocess.TimeoutExpired:
-                        continue
+                        if stopped():
+                            stop.set()
             finally:
                 if proc.poll() is None:  # cancelled: stopped as a Ctrl-C stops a local run
                     stop_groups([proc], STOP_GRACE_S)

@@ -52,12 +52,16 @@ def table(folder: Path) -> dict[str, dict]:
         return {r["run"]: {k: v for k, v in r.items() if k not in TIMED} for r in csv.DictReader(f)}
 
 
-def grid_processes(out: Path) -> list[int]:
-    """zenfleet run processes of the grid folder `out` (not the driver: its --out is `out`), or of a node's
-    scratch folders (a node without the driver's disk)."""
-    marks = (str(out / "runs").encode(), b"/zenfleet-run-")
-    return [pid for pid, cmdline in _cmdlines()
-            if b"-m\x00zenfleet\x00" in cmdline and b"\x00grid\x00" not in cmdline and any(m in cmdline for m in marks)]
+@pytest.fixture
+def grid_processes(cmdlines):
+    """grid_processes(out): zenfleet run processes of the grid folder `out` (not the driver: its --out is `out`),
+    or of a node's scratch folders (a node without the driver's disk)."""
+    def find(out: Path) -> list[int]:
+        marks = (str(out / "runs").encode(), b"/zenfleet-run-")
+        return [pid for pid, cmdline in cmdlines() if b"-m\x00zenfleet\x00" in cmdline
+                and b"\x00grid\x00" not in cmdline and any(m in cmdline for m in marks)]
+
+    return find
 
 
 def test_a_twin_grid_on_two_nodes_gives_the_local_table(tmp_path, ray_cluster_factory):
@@ -115,7 +119,8 @@ def test_fleet_runs_on_a_node_without_the_drivers_disk_come_back_whole(tmp_path,
 
 
 @pytest.mark.slow
-def test_a_node_killed_mid_grid_has_its_run_retried_and_leaves_no_process(tmp_path, ray_cluster_factory):
+def test_a_node_killed_mid_grid_has_its_run_retried_and_leaves_no_process(tmp_path, ray_cluster_factory,
+                                                                          grid_processes):
     cluster = ray_cluster_factory((1, 1))
     out = tmp_path / "ray"
     args = ("--mode", "twin", "--set", "seconds=120.0")
@@ -134,11 +139,13 @@ def test_a_node_killed_mid_grid_has_its_run_retried_and_leaves_no_process(tmp_pa
 
 @pytest.mark.slow
 def test_a_run_that_fails_on_a_node_is_recorded_with_its_log_and_ctrl_c_stops_the_rest(tmp_path,
-                                                                                        ray_cluster_factory):
-    """Runs of 3000 s episodes (a minute each here): Ctrl-C must stop the running one, not wait for it."""
+                                                                                        ray_cluster_factory,
+                                                                                        grid_processes):
+    """Runs of 30 000 s episodes (minutes each here): Ctrl-C must stop the running run, not wait for it, and keep
+    the queued ones from starting, however late Ray's cancel comes (the grid's stop flag reaches them)."""
     cluster = ray_cluster_factory((1,), private_fs=(True,))  # stopped runs come back even from a private disk
     out = tmp_path / "ray"
-    args = ("--mode", "twin", "--set", "seconds=3000.0", "--out", str(out), "--cluster", cluster.address)
+    args = ("--mode", "twin", "--set", "seconds=30000.0", "--out", str(out), "--cluster", cluster.address)
     with driver(*args, env=cluster.env) as proc:
         wait_until(lambda: grid_processes(out), proc)
         os.kill(grid_processes(out)[0], signal.SIGKILL)  # the run itself dies: a failed run, not a lost node
@@ -147,7 +154,7 @@ def test_a_run_that_fails_on_a_node_is_recorded_with_its_log_and_ctrl_c_stops_th
         os.killpg(proc.pid, signal.SIGINT)
         stopped = time.monotonic()
         _, stderr = proc.communicate(timeout=120)
-    assert time.monotonic() - stopped < 25, "the running run was waited for, not stopped"
+    assert time.monotonic() - stopped < 60, "the running run was waited for, not stopped"
     assert proc.returncode == 130, stderr
     assert "rerun the same command to resume" in stderr and "Traceback" not in stderr
     status = json.loads((out / "grid.json").read_text())
@@ -175,7 +182,7 @@ def test_bad_cluster_addresses_fail_before_anything_starts(tmp_path):
     assert not (tmp_path / "g").exists()
 
 
-def test_cluster_local_starts_a_private_ray_and_stops_it(tmp_path):
+def test_cluster_local_starts_a_private_ray_and_stops_it(tmp_path, cmdlines):
     args = ("--mode", "twin", "--set", "seconds=4.0", "--set", "cpus_per_run=1", "--out", str(tmp_path / "g"))
     with driver(*args, "--cluster", "local", "--json") as proc:
         stdout, stderr = proc.communicate(timeout=300)
@@ -185,17 +192,6 @@ def test_cluster_local_starts_a_private_ray_and_stops_it(tmp_path):
     # Ray names its session folder after the driver's pid: nothing of that session may outlive the driver
     session = re.compile(rf"session_[0-9_-]+_{proc.pid}\b".encode())
     deadline = time.monotonic() + 30
-    while (left := [p for p in _cmdlines() if session.search(p[1])]) and time.monotonic() < deadline:
+    while (left := [p for p in cmdlines() if session.search(p[1])]) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not left, left
-
-
-def _cmdlines() -> list[tuple[int, bytes]]:
-    out = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                out.append((int(entry), open(f"/proc/{entry}/cmdline", "rb").read()))
-            except OSError:
-                continue
-    return out
