@@ -77,21 +77,24 @@ def test_the_grid_stop_reaches_a_running_and_a_queued_run_without_any_cancel(tmp
     grid_dir = tmp_path / "grid"
 
     def argv(name: str) -> list[str]:
-        return ["sim", "--out", str(grid_dir / "runs" / name), "--seed", "1", "--seconds", "30000.0", "--json",
-                "--no-figures"]
+        # random motion delivers no box, so the episode lasts its 30 000 s (the baseline's ends once all are in)
+        return ["sim", "--out", str(grid_dir / "runs" / name), "--seed", "1", "--policy", "random", "--seconds",
+                "30000.0", "--json", "--no-figures"]
 
     with connect(cluster.address):
         runs = RayRuns(grid_dir)
-        with ThreadPoolExecutor(2) as pool:
+        pool = ThreadPoolExecutor(2)
+        try:
             first = pool.submit(runs.run, "first", argv("first"), 1.0)
             deadline = time.monotonic() + 180
             while not list((grid_dir / "runs" / ".attempts").glob("*/first/manifest.json")):  # under way
                 assert time.monotonic() < deadline and not first.done(), first.result() if first.done() else None
                 time.sleep(0.1)
-            second = pool.submit(runs.run, "second", argv("second"), 1.0)
-            time.sleep(1.0)  # the second is queued on the busy node
+            second = pool.submit(runs.run, "second", argv("second"), 1.0)  # queued: the node's CPU is taken
             runs.signal_stop()  # the flag only, as if every cancel had been lost
             stopped = first.result(timeout=120), second.result(timeout=120)
+        finally:  # a run the stop missed must fail the test, not hang it (the cluster's end stops it)
+            pool.shutdown(wait=False, cancel_futures=True)
     assert [o.returncode for o in stopped] == [None, None], stopped
     manifest = json.loads((grid_dir / "runs" / "first" / "manifest.json").read_text())
     assert manifest["status"] == "interrupted", manifest

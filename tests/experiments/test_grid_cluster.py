@@ -141,11 +141,13 @@ def test_a_node_killed_mid_grid_has_its_run_retried_and_leaves_no_process(tmp_pa
 def test_a_run_that_fails_on_a_node_is_recorded_with_its_log_and_ctrl_c_stops_the_rest(tmp_path,
                                                                                         ray_cluster_factory,
                                                                                         grid_processes):
-    """Runs of 30 000 s episodes (minutes each here): Ctrl-C must stop the running run, not wait for it, and keep
-    the queued ones from starting, however late Ray's cancel comes (the grid's stop flag reaches them)."""
+    """Runs of 30 000 s episodes of random motion (minutes each here: it delivers no box, and an episode ends
+    early only once every box is in): Ctrl-C must stop the running run, not wait for it, and keep the queued
+    ones from starting, however late Ray's cancel comes (the grid's stop flag reaches them)."""
     cluster = ray_cluster_factory((1,), private_fs=(True,))  # stopped runs come back even from a private disk
     out = tmp_path / "ray"
-    args = ("--mode", "twin", "--set", "seconds=30000.0", "--out", str(out), "--cluster", cluster.address)
+    args = ("--mode", "twin", "--set", "seconds=30000.0", "--set", 'policy="random"', "--out", str(out),
+            "--cluster", cluster.address)
     with driver(*args, env=cluster.env) as proc:
         wait_until(lambda: grid_processes(out), proc)
         os.kill(grid_processes(out)[0], signal.SIGKILL)  # the run itself dies: a failed run, not a lost node
