@@ -36,7 +36,7 @@ from zenfleet.training.rollout import Collectors, worker_rng  # noqa: E402
 KEYS = ("machine", "torch", "n_envs", "n_robots", "env_steps_per_s_h128", "agent_steps_per_s_h128", "h128",
         "target_env_steps_per_s_h128", "hours_for_2e6_env_steps_h128", "update_cost", "workers", "cluster",
         "workers_in_process_h128", "workers_on_cluster_h128", "cluster_speedup_over_local_trainer",
-        "bc_demo_samples_per_s", "bc_samples_per_s", "bc", "condition_wall_s_projected")
+        "bc_demo_samples_per_s", "bc_samples_per_s", "bc", "condition_wall_s_projected_max")
 # --quick: one small update (4 fleets x 10 steps, 2 epochs) and H = 32, 64 only, in seconds (bench/smoke.py).
 QUICK = {"updates": 1, "hidden_max": 64, "envs": 4, "rollout_steps": 10, "epochs": 2, "bc_episodes": 2,
          "bc_steps": 20}
@@ -74,7 +74,8 @@ def training_rate(hidden: int, updates: int, *extra: str, on_cluster: bool = Fal
 def cloning_rate(episodes: int, steps: int, *extra: str) -> dict:
     """Behaviour cloning's two halves at H = 128: demonstrations of the baseline (robot steps per second of
     train.n_envs fleets) and the cross-entropy fit (robot steps per second per epoch), then what the default
-    train.bc_episodes and train.bc_epochs take at those rates."""
+    train.bc_episodes and at most train.bc_epochs passes take at those rates (early stopping, train.bc_patience,
+    usually ends the fit sooner: a training run's bc.json has the passes it took)."""
     cfg = load_config(None, ["policy.hidden=128", f"train.episode_steps={steps}", *extra])
     torch.set_num_threads(cfg.train.threads)
     demos = collect_demonstrations(cfg, episodes, np.random.default_rng(0))
@@ -86,7 +87,8 @@ def cloning_rate(episodes: int, steps: int, *extra: str) -> dict:
     samples = full.bc_episodes * load_config(None).world.episode_steps * cfg.world.n_robots
     return {"episodes": episodes, "episode_steps": steps, "samples": len(demos.actions),
             "demo_samples_per_s": round(demos.samples_per_s, 1), "bc_samples_per_s": round(fit_rate, 1),
-            "default_bc_s": round(samples / demos.samples_per_s + full.bc_epochs * samples / fit_rate, 1)}
+            "default_bc_passes_max": full.bc_epochs,
+            "default_bc_s_max": round(samples / demos.samples_per_s + full.bc_epochs * samples / fit_rate, 1)}
 
 
 def update_cost(hidden: int, minibatches: int) -> dict:
@@ -157,9 +159,11 @@ def main() -> int:
     bc = cloning_rate(args.bc_episodes, args.bc_steps, *extra)
     result["bc"] = bc
     result["bc_demo_samples_per_s"], result["bc_samples_per_s"] = bc["demo_samples_per_s"], bc["bc_samples_per_s"]
-    # one paper condition end to end, from the measured rates: cloning at its defaults, then PPO's budget
-    # (evaluations not included: 3 full episodes at 0, every 100 000 steps and at the end)
-    result["condition_wall_s_projected"] = round(bc["default_bc_s"] + PPO_STEPS_PER_CONDITION / rate["env_steps_per_s"])
+    # one paper condition end to end, from the measured rates: cloning at its defaults (every pass the cap
+    # allows: an upper bound), then PPO's budget (evaluations not included: 3 full episodes at 0, every
+    # 100 000 steps and at the end)
+    result["condition_wall_s_projected_max"] = round(bc["default_bc_s_max"]
+                                                     + PPO_STEPS_PER_CONDITION / rate["env_steps_per_s"])
     print(json.dumps(result, indent=2))
     return 0
 
