@@ -148,14 +148,21 @@ def test_a_run_that_fails_on_a_node_is_recorded_with_its_log_and_ctrl_c_stops_th
     out = tmp_path / "ray"
     args = ("--mode", "twin", "--set", "seconds=30000.0", "--set", 'policy="random"', "--out", str(out),
             "--cluster", cluster.address)
-    with driver(*args, env=cluster.env) as proc:
+    # PYTHONFAULTHANDLER: a driver that does not stop is made to print every thread's stack (SIGABRT) for the failure
+    with driver(*args, env={**cluster.env, "PYTHONFAULTHANDLER": "1"}) as proc:
         wait_until(lambda: grid_processes(out), proc)
         os.kill(grid_processes(out)[0], signal.SIGKILL)  # the run itself dies: a failed run, not a lost node
         wait_until(lambda: list((out / "runs").glob("*/grid_stderr.txt")) and grid_processes(out), proc)
         time.sleep(2)  # the next run under way (its episode started)
         os.killpg(proc.pid, signal.SIGINT)
         stopped = time.monotonic()
-        _, stderr = proc.communicate(timeout=120)
+        try:
+            _, stderr = proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            os.kill(proc.pid, signal.SIGABRT)
+            _, stderr = proc.communicate(timeout=60)
+            status = (out / "grid.json").read_text() if (out / "grid.json").is_file() else "no grid.json"
+            pytest.fail(f"the driver was still running 120 s after Ctrl-C; grid.json: {status}\n{stderr}")
     assert time.monotonic() - stopped < 60, "the running run was waited for, not stopped"
     assert proc.returncode == 130, stderr
     assert "rerun the same command to resume" in stderr and "Traceback" not in stderr
