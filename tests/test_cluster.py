@@ -70,9 +70,14 @@ def test_archives_with_links_devices_or_absolute_paths_are_refused(tmp_path, mak
 
 @pytest.mark.slow
 def test_the_grid_stop_reaches_a_running_and_a_queued_run_without_any_cancel(tmp_path, ray_cluster_factory,
-                                                                             cmdlines):
+                                                                             cmdlines, capsys):
     """Ray's cancel is best effort (one that reaches a task as it starts is lost): the stop flag alone must stop
-    the running run, which comes back saying interrupted, and keep the queued one from starting."""
+    the running run, which comes back saying interrupted, and keep the queued one from starting. What Ray prints
+    of the cluster (here a published error, as a dead node's is) goes to stderr, up to and through the shutdown:
+    stdout is the command's own (--json)."""
+    import ray
+    from ray._private.utils import publish_error_to_driver
+
     cluster = ray_cluster_factory((1,))  # one CPU: the second run waits for the first
     grid_dir = tmp_path / "grid"
 
@@ -95,6 +100,17 @@ def test_the_grid_stop_reaches_a_running_and_a_queued_run_without_any_cancel(tmp
             stopped = first.result(timeout=120), second.result(timeout=120)
         finally:  # a run the stop missed must fail the test, not hang it (the cluster's end stops it)
             pool.shutdown(wait=False, cancel_futures=True)
+        gcs = ray._private.worker.global_worker.gcs_client
+        publish_error_to_driver("zf_test", "zf-test: news of the cluster", gcs)
+        heard, deadline = "", time.monotonic() + 60
+        while "zf-test: news of the cluster" not in heard:  # Ray's listener thread prints it
+            assert time.monotonic() < deadline, heard
+            captured = capsys.readouterr()
+            assert "zf-test" not in captured.out, captured.out
+            heard += captured.err
+            time.sleep(0.1)
+        publish_error_to_driver("zf_test", "zf-test: news during the shutdown", gcs)  # may print as Ray stops
+    assert "zf-test" not in capsys.readouterr().out
     assert [o.returncode for o in stopped] == [None, None], stopped
     manifest = json.loads((grid_dir / "runs" / "first" / "manifest.json").read_text())
     assert manifest["status"] == "interrupted", manifest

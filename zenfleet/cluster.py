@@ -103,15 +103,15 @@ def connect(address: str) -> Iterator[ClusterInfo]:
         if temp_dir is not None:
             shutil.rmtree(temp_dir, ignore_errors=True)
         raise ClusterError(f"could not join the Ray cluster at {address}: {exc}{hint}") from None
-    try:
-        # Ray prints what it hears of the cluster (a node that died, ...) on stdout: stderr keeps stdout the
-        # command's own (--json).
-        with redirect_stdout(sys.stderr):
+    # Ray prints what it hears of the cluster (a node that died, ...) on stdout, from a thread, until its shutdown
+    # has stopped that thread: stderr keeps stdout the command's own (--json) through the shutdown too.
+    with redirect_stdout(sys.stderr):
+        try:
             yield _info()
-    finally:
-        ray.shutdown()
-        if temp_dir is not None:
-            shutil.rmtree(temp_dir, ignore_errors=True)
+        finally:
+            ray.shutdown()
+            if temp_dir is not None:
+                shutil.rmtree(temp_dir, ignore_errors=True)
 
 
 # --- grid runs as tasks -------------------------------------------------------------------------------------
