@@ -2,8 +2,10 @@
 
 Each condition is one `zenfleet train --init bc` run (runs/policies/<topology>_h<H>/, resumable: a finished
 condition is skipped, an interrupted one resumed): the scripted baseline cloned, then PPO. Its checkpoint,
-its clone and the curves are copied to --out (policies/), and the twin plays seeds 2000-2004 (never trained
+its clone and the curves are copied to --out (policies/), and the twin plays seeds 2000-2019 (never trained
 on) with the clone, the trained policy, the scripted baseline and the random policy, into evaluation.json.
+Several instances may train different conditions into one --out at once (`--only`): each merges its own
+conditions into evaluation.json under a lock.
 Then every checkpoint plays those seeds in the distributed fleet (the paper grid, `zenfleet grid
 configs/grids/paper.toml`).
 Usage: python scripts/train_policies.py [--steps 200000] [--eval-every 100000] [--only mh_h128] [--skip-fleet]
@@ -20,7 +22,9 @@ from __future__ import annotations
 
 import argparse
 import csv
+import fcntl
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -91,6 +95,19 @@ def _wall_s(run: Path) -> float | None:
                      .total_seconds(), 1)
     except (KeyError, TypeError, ValueError):
         return None
+
+
+def update_summary(path: Path, change) -> dict:
+    """evaluation.json as on disk now, with `change(summary)` applied and written back (atomically, under a lock):
+    another instance's conditions, written meanwhile, are kept."""
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        summary = json.loads(path.read_text()) if path.is_file() else {"conditions": {}}
+        change(summary)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(summary, indent=2) + "\n")
+        os.replace(tmp, path)
+    return summary
 
 
 def _bc_rule() -> dict:
@@ -189,12 +206,11 @@ def main() -> int:
     out.mkdir(exist_ok=True)
     runs.mkdir(parents=True, exist_ok=True)
     summary_path = out / "evaluation.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {"conditions": {}}
-    summary["budget"] = {"env_steps_per_condition": args.steps, "agent_steps_per_condition": args.steps * 10,
-                         "init": args.init, "bc_coef": _defaults().train.bc_coef, "target_box": target_box,
-                         "paper_env_steps": 2_000_000,
-                         "fleet_seeds": list(FLEET_SEEDS),
-                         "fleet_evaluation": "the paper grid: zenfleet grid configs/grids/paper.toml"}
+    budget = {"env_steps_per_condition": args.steps, "agent_steps_per_condition": args.steps * 10,
+              "init": args.init, "bc_coef": _defaults().train.bc_coef, "target_box": target_box,
+              "paper_env_steps": 2_000_000, "fleet_seeds": list(FLEET_SEEDS),
+              "fleet_evaluation": "the paper grid: zenfleet grid configs/grids/paper.toml"}
+    summary = update_summary(summary_path, lambda s: s.update(budget=budget))
     names = [f"{t}_h{h}" for h in HIDDEN for t in TOPOLOGIES]
     for name in args.only or names:
         topology, hidden = name.split("_h")
@@ -206,14 +222,21 @@ def main() -> int:
             continue
         trained = train(name, topology, int(hidden), args.steps, args.eval_every, runs, out, args.init,
                         (f'policy.target_box="{target_box}"',))
-        entry = summary["conditions"].setdefault(name, {})
+        summary = update_summary(summary_path, lambda s: None)  # what other instances wrote meanwhile
+        entry = summary["conditions"].get(name, {})
         entry.update({"topology": topology, "hidden": int(hidden), "target_box": target_box, "training": trained,
                       "bc_rule": _bc_rule()})
+        reference = summary.setdefault("reference", {})
         if ("twin_eval" not in entry or entry["twin_eval"].get("env_steps") != trained.get("env_steps")
                 or entry["twin_eval"]["ppo"].get("seeds") != list(TWIN_SEEDS)):
             entry["twin_eval"] = {"env_steps": trained.get("env_steps"),
-                                  **twin_eval(name, topology, out, summary.setdefault("reference", {}), target_box)}
-        summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+                                  **twin_eval(name, topology, out, reference, target_box)}
+
+        def record(s: dict, name=name, entry=entry, topology=topology, reference=reference) -> None:
+            s["conditions"][name] = entry
+            s.setdefault("reference", {})[topology] = reference[topology]
+
+        summary = update_summary(summary_path, record)
         ev = entry["twin_eval"]
         ref = summary["reference"][topology]
         print(f"{name}: boxes clone {ev.get('clone', {}).get('mean', {}).get('transport')}, ppo "
@@ -225,14 +248,16 @@ def main() -> int:
     if not args.skip_fleet:
         name = "grid-paper" if args.grid_mode == "fleet" else "grid-paper-twin"
         fleet = fleet_eval(runs / name, target_box, args.grid_mode)
-        summary["budget"]["evaluation_mode"] = args.grid_mode
-        for name in args.only or names:
-            results = fleet[name]
-            entry = summary["conditions"][name]
-            entry["fleet"] = results
-            entry["fleet_mean"] = {k: sum(r[k] for r in results) / len(results)
-                                   for k in ("transport", "map_accuracy", "energy_j", "score")}
-            summary_path.write_text(json.dumps(summary, indent=2) + "\n")
+
+        def record_fleet(s: dict) -> None:
+            s["budget"]["evaluation_mode"] = args.grid_mode
+            for name in args.only or names:
+                results = fleet[name]
+                s["conditions"][name].update(fleet=results, fleet_mean={
+                    k: sum(r[k] for r in results) / len(results)
+                    for k in ("transport", "map_accuracy", "energy_j", "score")})
+
+        summary = update_summary(summary_path, record_fleet)
     print(json.dumps({n: summary["conditions"][n].get("fleet_mean") for n in args.only or names}, indent=2))
     return 0
 
