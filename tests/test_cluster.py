@@ -116,3 +116,44 @@ def test_the_grid_stop_reaches_a_running_and_a_queued_run_without_any_cancel(tmp
     assert manifest["status"] == "interrupted", manifest
     assert "interrupted before it started" in stopped[1].stderr and not (grid_dir / "runs" / "second").exists()
     assert not [pid for pid, cmdline in cmdlines() if str(grid_dir).encode() in cmdline and b"zenfleet" in cmdline]
+
+
+@pytest.mark.slow
+def test_a_stopped_grid_ends_even_when_ray_loses_every_cancel(tmp_path, ray_cluster_factory, monkeypatch):
+    """A task that neither reads the stop flag nor comes back, and Ray's cancels (the plain one and the forced
+    one) lost, as Ray's races can lose them: stop_all still returns, and the run with it, as interrupted."""
+    import ray
+
+    import zenfleet.cluster as cluster_module
+
+    cluster = ray_cluster_factory((1,))
+    started = tmp_path / "started"
+    monkeypatch.setattr(cluster_module, "STOP_GRACE_S", 1.0)
+    monkeypatch.setattr(cluster_module, "STOP_FORCE_S", 2.0)
+
+    def stubborn(*_args):  # a run task that ignores the stop flag and every cancel, for ten minutes
+        import signal as signals
+
+        signals.signal(signals.SIGINT, signals.SIG_IGN)
+        started.write_text("1")
+        time.sleep(600)
+
+    with connect(cluster.address):
+        runs = RayRuns(tmp_path / "grid")
+        runs._task = ray.remote(stubborn)
+        pool = ThreadPoolExecutor(1)
+        try:
+            out = pool.submit(runs.run, "stuck", ["sim", "--out", str(tmp_path / "grid" / "runs" / "stuck")], 1.0)
+            deadline = time.monotonic() + 120
+            while not started.is_file():
+                assert time.monotonic() < deadline and not out.done()
+                time.sleep(0.1)
+            monkeypatch.setattr(ray, "cancel", lambda *a, **k: None)  # every cancel lost
+            began = time.monotonic()
+            runs.stop_all()
+            outcome = out.result(timeout=30)
+            took = time.monotonic() - began
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
+    assert outcome.returncode is None and "did not come back" in outcome.stderr, outcome
+    assert took < 20, took  # the grace (1 s) and the forced stop's wait (2 s), twice over, and polls
