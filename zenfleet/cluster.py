@@ -29,7 +29,6 @@ PRIVATE_FS_ENV = "ZENFLEET_NODE_PRIVATE_FS"  # "1" on a node: treat it as sharin
 RUN_RETRIES = 2  # a run whose node or worker died is started again elsewhere this many times
 STOP_POLL_S = 1.0  # a running run asks the grid's stop flag this often
 STOP_FORCE_S = 30.0  # runs not back this long after their grace once the grid stopped: their workers are killed
-# (and runs still not back this long after that are given up: a stopped grid ends whatever Ray does with a cancel)
 WORKER_START_S = 300.0  # rollout workers that have not all started by then cannot be placed
 
 
@@ -155,7 +154,6 @@ class RayRuns:
         self._back = threading.Condition(self._lock)  # notified as each submitted run comes back
         self._files_lock = threading.Lock()
         self._stopping = False
-        self._given_up = threading.Event()  # stop_all waited out its forced stop too: runs still out are let go
 
     def run(self, name: str, argv: list[str], cpus: float) -> RunOutcome:
         """Run `zenfleet ARGV` (its --out is grid_dir/runs/NAME) on the cluster; blocks until it is done."""
@@ -173,10 +171,7 @@ class RayRuns:
                 return RunOutcome(None, f"the cluster refused the run: {exc}", "", False)
             self._refs.add(ref)
         try:
-            result = self._result(ref)
-        except _GivenUp:
-            return RunOutcome(None, "interrupted: the grid was stopped, and the run did not come back even after "
-                                    "its worker was killed", "", False)
+            result = ray.get(ref)
         except ray.exceptions.TaskCancelledError:  # cancelled before it started
             return RunOutcome(None, "interrupted: the grid was stopped", "", False)
         except ray.exceptions.RayError as exc:  # the node or worker died more often than the retries
@@ -189,13 +184,6 @@ class RayRuns:
             _replace_folder(self.grid_dir / "runs" / name, lambda folder: unpack(result["archive"], folder))
         return RunOutcome(result["returncode"], result["stderr"], result["node"], result["archive"] is not None)
 
-    def _result(self, ref) -> dict:
-        """The run task's result (ray.get), or _GivenUp once stop_all has given up on the runs still out."""
-        while not self._ray.wait([ref], timeout=STOP_POLL_S)[0]:
-            if self._given_up.is_set():
-                raise _GivenUp
-        return self._ray.get(ref)
-
     def _shipped(self, path: str) -> tuple[str, object]:
         with self._files_lock:
             if path not in self._files:
@@ -207,8 +195,7 @@ class RayRuns:
         """Stop every run and wait for them to come back: the stop flag, which each run reads, and a cancel, which
         takes a queued run off the queue at once and interrupts a running one (its task stops its process group
         and returns what the run wrote). Runs still out STOP_FORCE_S past their grace have their workers killed
-        (their processes die with them); runs that do not come back STOP_FORCE_S after that either (a cancel that
-        Ray lost) are given up, so that a stopped grid always ends."""
+        (their processes die with them), so that a stopped grid always ends."""
         ray = self._ray
         with self._lock:
             self._stopping = True
@@ -222,10 +209,6 @@ class RayRuns:
             left = list(self._refs)
         for ref in left:
             ray.cancel(ref, force=True)
-        with self._back:
-            if self._back.wait_for(lambda: not self._refs, timeout=STOP_FORCE_S):
-                return
-        self._given_up.set()
 
     def signal_stop(self) -> None:
         """Set the stop flag: a run not yet started returns without starting, a running one stops its process
@@ -234,10 +217,6 @@ class RayRuns:
             self._ray.get(self._stop.set.remote(), timeout=STOP_GRACE_S)
         except (self._ray.exceptions.RayError, self._ray.exceptions.GetTimeoutError):
             pass  # the flag's node is gone: the cancels and then the forced stop still end the runs
-
-
-class _GivenUp(Exception):
-    """A run the stopped grid no longer waits for."""
 
 
 def _here():
