@@ -10,7 +10,8 @@ import subprocess
 import sys
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from collections.abc import Iterator
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
 
 import pandas as pd
@@ -24,6 +25,7 @@ from zenfleet.proc import stop_groups
 from zenfleet.run_record import write_json_atomic
 
 RESULTS = "results.csv"
+WAKE_S = 0.5  # the grid's main thread wakes this often, so that a signal's handler runs (see _as_completed)
 
 
 class LocalRuns:
@@ -112,7 +114,7 @@ class GridRunner:
         pool = ThreadPoolExecutor(self.jobs)
         try:
             futures = {pool.submit(self._run_one, plan): plan for plan in todo}
-            for future in as_completed(futures):
+            for future in _as_completed(futures):
                 plan = futures[future]
                 ok, figures, node = future.result()
                 done += 1
@@ -210,6 +212,18 @@ class GridRunner:
     def _say(self, line: str) -> None:
         if self.progress:
             print(line, file=sys.stderr, flush=True)
+
+
+def _as_completed(futures: dict) -> Iterator:
+    """The futures as they finish (in their order where several finish at once), waking each WAKE_S: a Ctrl-C
+    that the kernel hands to another thread (Ray's own, say) only sets Python's flag, and its KeyboardInterrupt
+    is raised here when this, the main thread, next runs, which a wait with no timeout could put off for the
+    length of a run."""
+    order = {future: k for k, future in enumerate(futures)}
+    pending = set(futures)
+    while pending:
+        done, pending = wait(pending, timeout=WAKE_S, return_when=FIRST_COMPLETED)
+        yield from sorted(done, key=order.__getitem__)
 
 
 def _main_thread() -> bool:
