@@ -44,10 +44,15 @@ def test_a_ctrl_c_delivered_to_another_thread_still_stops_the_grid(tmp_path):
         assert runs.started.wait(30)
         signal.pthread_kill(threading.get_ident(), signal.SIGINT)
 
-    threading.Thread(target=interrupt_from_here, daemon=True).start()
-    began = time.monotonic()
-    with pytest.raises(KeyboardInterrupt):
-        GridRunner(grid, expand(grid, SMOKE.parent), tmp_path / "g", jobs=2, progress=False, runs=runs).run()
+    # Python's own Ctrl-C handler, as in `zenfleet grid` (tests before this one may have left another in place)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        threading.Thread(target=interrupt_from_here, daemon=True).start()
+        began = time.monotonic()
+        with pytest.raises(KeyboardInterrupt):
+            GridRunner(grid, expand(grid, SMOKE.parent), tmp_path / "g", jobs=2, progress=False, runs=runs).run()
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert time.monotonic() - began < 20, "the interrupt waited for a run to end"
     assert runs.stopped.is_set()
     assert json.loads((tmp_path / "g" / "grid.json").read_text())["status"] == "interrupted"
