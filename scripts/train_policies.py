@@ -99,10 +99,12 @@ def _wall_s(run: Path) -> float | None:
 
 def update_summary(path: Path, change) -> dict:
     """evaluation.json as on disk now, with `change(summary)` applied and written back (atomically, under a lock):
-    another instance's conditions, written meanwhile, are kept."""
+    another instance's conditions, written meanwhile, are kept. `change` None: read only."""
     with open(path.with_suffix(".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         summary = json.loads(path.read_text()) if path.is_file() else {"conditions": {}}
+        if change is None:  # only read, under the lock: no half-written file is read
+            return summary
         change(summary)
         tmp = path.with_suffix(".tmp")
         tmp.write_text(json.dumps(summary, indent=2) + "\n")
@@ -222,7 +224,7 @@ def main() -> int:
             continue
         trained = train(name, topology, int(hidden), args.steps, args.eval_every, runs, out, args.init,
                         (f'policy.target_box="{target_box}"',))
-        summary = update_summary(summary_path, lambda s: None)  # what other instances wrote meanwhile
+        summary = update_summary(summary_path, None)  # what other instances wrote meanwhile
         entry = summary["conditions"].get(name, {})
         entry.update({"topology": topology, "hidden": int(hidden), "target_box": target_box, "training": trained,
                       "bc_rule": _bc_rule()})

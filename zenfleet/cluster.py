@@ -15,6 +15,7 @@ import tarfile
 import tempfile
 import threading
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager, redirect_stdout
 from dataclasses import dataclass
 from pathlib import Path
@@ -254,7 +255,7 @@ def execute_run(argv: list[str], name: str, grid_dir: str, token: str, files: di
             if private or not _same_bytes(Path(path), digest):
                 local = scratch / "inputs" / digest / Path(path).name
                 local.parent.mkdir(parents=True, exist_ok=True)
-                local.write_bytes(ray.get(ref))
+                local.write_bytes(_beside(lambda ref=ref: ray.get(ref)))
                 ran = [str(local) if a == path else a for a in ran]
         returncode, stderr = _run_until_cancelled(ran, scratch, stopped)
         write_grid_run(attempt, argv, node, copied=not shared)
@@ -273,13 +274,21 @@ def _flag_reader(stop):
     reaches this run by its cancel, or by killing this worker)."""
     import ray
 
-    def stopped() -> bool:
+    def read() -> bool:
         try:
             return bool(ray.get(stop.is_set.remote(), timeout=STOP_POLL_S * 5))
         except (ray.exceptions.RayError, ray.exceptions.GetTimeoutError):
             return False
 
-    return stopped
+    return lambda: _beside(read)
+
+
+def _beside(call):
+    """call() on a thread of its own, for a task's every ray.get: while a task's main thread blocks in ray.get,
+    Ray lends the task's CPUs out and starts a queued task on them, which then runs beside it (a one-CPU node
+    ran two runs at once, the second started during the first's read of the stop flag)."""
+    with ThreadPoolExecutor(1) as pool:
+        return pool.submit(call).result()
 
 
 def _run_until_cancelled(argv: list[str], scratch: Path, stopped) -> tuple[int | None, str]:

@@ -153,7 +153,10 @@ def test_a_run_that_fails_on_a_node_is_recorded_with_its_log_and_ctrl_c_stops_th
         wait_until(lambda: grid_processes(out), proc)
         os.kill(grid_processes(out)[0], signal.SIGKILL)  # the run itself dies: a failed run, not a lost node
         wait_until(lambda: list((out / "runs").glob("*/grid_stderr.txt")) and grid_processes(out), proc)
-        time.sleep(2)  # the next run under way (its episode started)
+        time.sleep(3)  # the next run under way (its episode started), and its stop flag read a few times
+        # one CPU, one run: a task's read of the flag must not lend its CPU to a queued run (Ray does that
+        # while a task's main thread blocks in ray.get)
+        assert len(grid_processes(out)) == 1, "two runs at once on a one-CPU node"
         os.killpg(proc.pid, signal.SIGINT)
         stopped = time.monotonic()
         try:
