@@ -454,7 +454,7 @@ def test_robot_rng_is_per_robot_and_reproducible():
 def test_make_controller_network_from_checkpoint(tmp_path):
     net = _perturbed(16, 4)
     path = tmp_path / "p.npz"
-    save_checkpoint(path, torch_weights(net), PolicyMeta(hidden=16, obs_layout_version=1))
+    save_checkpoint(path, torch_weights(net), PolicyMeta(hidden=16, obs_layout_version=2))  # the default's
     cfg = load_config(None, ["policy.kind=network", f"policy.path={path}", "policy.sampling=greedy"])
     ctrl = make_controller(cfg, 3)
     assert isinstance(ctrl, NetworkController) and ctrl.greedy

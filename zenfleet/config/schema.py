@@ -118,7 +118,7 @@ class PolicyConfig:
                           unit="units")
     sampling: Literal["sample", "greedy"] = setting("sample", "network: sample actions or take the most likely")
     target_box: Literal["nearest", "assigned"] = setting(
-        "nearest", "the observation's box: the nearest known undelivered one (layout v1), or the nearest that is "
+        "assigned", "the observation's box: the nearest known undelivered one (layout v1), or the nearest that is "
                    "not crewed by nearer neighbours (v2; robot_io/observation_spec.py); a checkpoint must match")
 
 

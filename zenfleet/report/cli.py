@@ -28,9 +28,12 @@ DISCUSSION = "\n".join([
     "1350 J in 300 s, a ring 300 J, against at most 40 for transport and 100 for the map, so the composite score "
     "can rank topologies by their number of links more than by what the robots do; the sub-metrics are reported "
     "beside it.",
-    "- **Policies.** Ours are trained with a small budget on this machine (`policies/evaluation.json` states it), "
-    "not the paper's 2e6 environment steps per condition, so differences between hidden sizes mostly reflect "
-    "training noise.",
+    "- **Policies.** Ours are not trained as the paper's were (2e6 environment steps of PPO from scratch per "
+    "condition, ~3000 GPU hours): each is our scripted baseline cloned (its actions on the same observations, in "
+    "the twin, on the condition's topology), then 200 000 environment steps of PPO that keep the demonstrations' "
+    "cross-entropy in the loss (`policies/evaluation.json`; the scale sweep's have a smaller budget, "
+    "`policies/scale/training.json`). They deliver boxes at about the baseline's rate, so differences between "
+    "topologies and sizes carry what the baseline does on each topology and how closely each size clones it.",
     "- **Emulated days.** Blocks are emulated days with small random changes of floor friction, motor force and "
     "LiDAR noise; the paper's days were real.",
     "- **The world is an emulator**, not the paper's arena: physics, sensors and layout are ours (docs/world.md).",
