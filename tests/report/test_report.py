@@ -17,6 +17,8 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def test_the_report_has_the_papers_figures_and_numbers(tmp_path, results_table):
+    lossy = results_table[(results_table["experiment"] == "loss") & (results_table["topology"] == "ring")]
+    ring_at_20 = lossy[lossy["loss"] == 0.2][["transport", "map_accuracy"]].mean()
     summary = build(results_table, tmp_path / "r", n_boot=20)
     assert summary["experiments"] == {"paper": "main", "loss": "loss", "scale": "scale"}
     assert set(summary["figures"]) == {"paper_fig2b.png", "paper_fig2c.png", "paper_fig3b.png", "paper_fig3c.png",
@@ -37,6 +39,12 @@ def test_the_report_has_the_papers_figures_and_numbers(tmp_path, results_table):
     loss = numbers["sections"]["loss: robustness to packet loss (Fig. 4a)"]["collapse_points"]
     fc = next(r for r in loss if r["topology"] == "fc")
     assert 0.1 < fc["collapse_point"] < 0.3  # FC's baseline is lowest: it collapses first
+    # beside the composite, what the robots did at each level (its means, not the normalised score)
+    subs = numbers["sections"]["loss: robustness to packet loss (Fig. 4a)"]["sub_metrics"]
+    ring = next(r for r in subs if r["topology"] == "ring" and r["loss"] == 0.2)
+    assert ring["transport"] == pytest.approx(ring_at_20["transport"])
+    assert ring["map_accuracy"] == pytest.approx(ring_at_20["map_accuracy"])
+    assert len(subs) == 16 and f"{ring_at_20['transport']:.1f} / {ring_at_20['map_accuracy']:.1f}" in md
     weights = numbers["sections"]["paper: sensitivity to the transport weight"]
     assert sorted(weights["energy_weight_sensitivity"], key=float) == [str(round(0.1 * k, 1)) for k in range(11)]
     assert set(weights["submetric_orderings"]) == {"transport", "map_accuracy", "energy_j"}
@@ -45,7 +53,7 @@ def test_the_report_has_the_papers_figures_and_numbers(tmp_path, results_table):
     assert rows["ordering at H = 128"]["paper"] == "MH > SW > RING > FC"
     assert rows["highest specialisation"]["ours"] == "MH"
     html = (tmp_path / "r" / "report.html").read_text()
-    assert html.count("<img") == 7 and html.count("<table>") == 5 and "<li>" in html
+    assert html.count("<img") == 7 and html.count("<table>") == 6 and "<li>" in html
 
 
 def test_html_renders_the_markdown_subset():

@@ -303,6 +303,15 @@ def robustness_section(name: str, df: pd.DataFrame, level: str, figures: Path, t
           "50 % of the same topology's unperturbed mean, interpolated linearly between sampled levels. \"Within "
           "noise\": the largest drop of the topology's curve is under three standard errors of a difference of two "
           "level means (pooled over its runs), so min-max normalisation has stretched noise into the collapse.", "")
+    # The composite is mostly energy, which falls with every lost message or robot: what the robots still do
+    sub = df.groupby(["topology", level])[["transport", "map_accuracy"]].mean()
+    s.numbers["sub_metrics"] = [{"topology": t, level: float(v), "transport": float(r["transport"]),
+                                 "map_accuracy": float(r["map_accuracy"])} for (t, v), r in sub.iterrows()]
+    s.add("What the robots do at each level, apart from energy (the score's largest term, which falls with every "
+          "message or robot lost): mean boxes delivered / map accuracy (%).", "")
+    s.add(*table(["topology", *(f"{v * 100:g} %" for v in levels)],
+                 [[t.upper(), *(f"{sub.loc[(t, v), 'transport']:.1f} / {sub.loc[(t, v), 'map_accuracy']:.1f}"
+                                if (t, v) in sub.index else "n/a" for v in levels)] for t in figs._topologies(df)]))
     if level == "loss":
         s.add("Packet loss here is re-drawn for every message (every 0.2 s), so a lossy link still delivers most "
               "ticks: it is not persistent bond percolation, and percolation thresholds do not predict it directly.",
