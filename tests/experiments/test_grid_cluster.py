@@ -29,9 +29,16 @@ def grid(*args: str, env: dict | None = None, timeout: float = 600) -> subproces
 
 @contextmanager
 def driver(*args: str, env: dict | None = None) -> Iterator[subprocess.Popen]:
-    """`zenfleet grid SMOKE ARGS` in its own process group, killed with it if the test leaves it running."""
-    proc = subprocess.Popen([sys.executable, "-m", "zenfleet", "grid", str(SMOKE), *args], cwd=REPO, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    """`zenfleet grid SMOKE ARGS` in its own process group, killed with it if the test leaves it running. It
+    hears Ctrl-C as from a terminal even where pytest was started ignoring SIGINT (a background job of a shell
+    without job control: Python then raises no KeyboardInterrupt, and the child would inherit that): a handled
+    signal is back to its default after exec, an ignored one stays ignored."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "zenfleet", "grid", str(SMOKE), *args], cwd=REPO, env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     try:
         yield proc
     finally:
