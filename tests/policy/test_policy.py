@@ -26,7 +26,7 @@ from zenfleet.robot_agent.controllers import (
     robot_rng,
 )
 from zenfleet.robot_io.actions import N_ACTIONS
-from zenfleet.robot_io.observation_spec import OBS_DIM
+from zenfleet.robot_io.observation_spec import OBS_DIM, layout_version
 
 REPO = Path(__file__).resolve().parents[2]
 U_BELOW_1 = np.nextafter(1.0, 0.0)
@@ -454,8 +454,9 @@ def test_robot_rng_is_per_robot_and_reproducible():
 def test_make_controller_network_from_checkpoint(tmp_path):
     net = _perturbed(16, 4)
     path = tmp_path / "p.npz"
-    save_checkpoint(path, torch_weights(net), PolicyMeta(hidden=16, obs_layout_version=2))  # the default's
     cfg = load_config(None, ["policy.kind=network", f"policy.path={path}", "policy.sampling=greedy"])
+    meta = PolicyMeta(hidden=16, obs_layout_version=layout_version(cfg.policy.target_box))  # the default's
+    save_checkpoint(path, torch_weights(net), meta)
     ctrl = make_controller(cfg, 3)
     assert isinstance(ctrl, NetworkController) and ctrl.greedy
     obs = np.random.default_rng(0).uniform(-1, 1, (3, OBS_DIM)).astype(np.float32)
