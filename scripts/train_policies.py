@@ -12,10 +12,12 @@ Usage: python scripts/train_policies.py [--steps 200000] [--eval-every 100000] [
        [--init bc|fresh] [--out policies] [--target-box nearest|assigned]
 
 `--scale` instead trains MH at every H of the scale sweep (configs/grids/scale.toml, 32-4096) into
-<out>/scale/, with one reduced budget for every size (SCALE: what fits H = 4096 on a 2-core machine in about an
-hour, where the fit runs at ~650 robot steps/s), then plays the scale grid in the in-process twin
-(runs/policies/grid-scale). The large checkpoints are not committed (134 MB at H = 4096); the seeds make them
-reproducible.
+<out>/scale/, with one reduced budget for every size (SCALE: what fits H = 4096 on a 2-core machine in under an
+hour, where a clone pass runs at ~440 robot steps/s and a PPO update of 10 epochs costs up to ~180 s; the clone's
+early-stopping rule is the shipped one, capped at SCALE's passes), then plays the scale grid in the in-process twin
+(runs/policies/grid-scale), and each size's clone and checkpoint beside the scripted baseline and the random
+policy on the grid's seeds (<out>/scale/evaluation.json). The large checkpoints are not committed (134 MB at
+H = 4096); the seeds make them reproducible.
 """
 
 from __future__ import annotations
@@ -40,8 +42,9 @@ HIDDEN = (32, 128, 512)
 FLEET_SEEDS = (2000, 2001, 2002, 2003, 2004)
 # The twin evaluation: the fleet's five seeds first (the issue's bar), then fifteen more (its SE is about half)
 TWIN_SEEDS = tuple(range(2000, 2020))
-# The scale sweep's budget, the same at every H (a smaller clone and 16 000 env steps of PPO, not 200 000)
-SCALE = {"steps": 16_000, "bc_episodes": 16, "bc_epochs": 5}
+# The scale sweep's budget, the same at every H: 8 demonstration episodes (not 48), at most 6 clone passes (not 200),
+# 8 000 env steps of PPO (10 updates, not 250)
+SCALE = {"steps": 8_000, "bc_episodes": 8, "bc_epochs": 6}
 
 
 def zenfleet(*args: str, log=None) -> subprocess.CompletedProcess:
@@ -124,11 +127,12 @@ def _defaults():
     return load_config(None, [])
 
 
-def twin_eval(name: str, topology: str, out: Path, cache: dict, target_box: str) -> dict:
-    """Seeds 2000-2019 in the twin, 300 s each: the clone before PPO, the trained policy, and (once per
-    topology, in `cache`) the scripted baseline and the random policy on the same seeds (whose controllers do
+def twin_eval(name: str, topology: str, out: Path, cache: dict, target_box: str, seeds=TWIN_SEEDS) -> dict:
+    """Seeds 2000-2019 (or `seeds`) in the twin, 300 s each: the clone before PPO, the trained policy, and (once
+    per topology, in `cache`) the scripted baseline and the random policy on the same seeds (whose controllers do
     not read the observation, so target_box does not change them). `mean` is over the first five seeds (the
-    fleet's), `mean_20` over all twenty."""
+    fleet's), `mean_20` over all twenty (only where there are more than five)."""
+    seeds = list(seeds)
     from zenfleet.config import load_config
     from zenfleet.policy.runtime import NumpyPolicy
     from zenfleet.training.evaluate import evaluate, summarise
@@ -136,13 +140,15 @@ def twin_eval(name: str, topology: str, out: Path, cache: dict, target_box: str)
     def play(kind: str, path: Path | None = None) -> dict:
         cfg = load_config(None, [f"topology.name={topology}", f"policy.kind={kind}",
                                  f'policy.target_box="{target_box}"'])
-        results = evaluate(cfg, NumpyPolicy.load(path, target_box) if path else None, TWIN_SEEDS, n_threads=2)
-        return {"mean": summarise(results[:len(FLEET_SEEDS)]), "mean_20": summarise(results),
-                "seeds": list(TWIN_SEEDS), "transport": [r["transport"] for r in results],
+        results = evaluate(cfg, NumpyPolicy.load(path, target_box) if path else None, seeds, n_threads=2)
+        means = {"mean": summarise(results[:len(FLEET_SEEDS)])}
+        if len(results) > len(FLEET_SEEDS):
+            means["mean_20"] = summarise(results)
+        return {**means, "seeds": seeds, "transport": [r["transport"] for r in results],
                 "map_accuracy": [r["map_accuracy"] for r in results], "score": [r["score"] for r in results]}
 
     for kind in ("baseline", "random"):
-        if cache.setdefault(topology, {}).get(kind, {}).get("seeds") != list(TWIN_SEEDS):
+        if cache.setdefault(topology, {}).get(kind, {}).get("seeds") != seeds:
             cache[topology][kind] = play(kind)
     result = {"ppo": play("network", out / f"{name}.npz")}
     if (out / f"{name}.bc.npz").is_file():
@@ -265,26 +271,45 @@ def main() -> int:
 
 
 def scale(steps: int, runs: Path, out: Path, init: str, target_box: str) -> int:
-    """MH at every H of the scale sweep with one budget (SCALE), then the sweep itself in the twin."""
+    """MH at every H of the scale sweep with one budget (SCALE), then the sweep itself in the twin, and each
+    size's clone and checkpoint beside the scripted baseline and the random policy on the grid's seeds (the
+    twin without the grid's day effects) into <out>/evaluation.json."""
     grid_file = REPO / "configs" / "grids" / "scale.toml"
-    hidden = load_grid(grid_file).hidden
+    grid = load_grid(grid_file)
+    hidden = grid.hidden
     out.mkdir(parents=True, exist_ok=True)
     runs.mkdir(parents=True, exist_ok=True)
     box = f'policy.target_box="{target_box}"'
     sets = (box, f"train.bc_episodes={SCALE['bc_episodes']}", f"train.bc_epochs={SCALE['bc_epochs']}")
     summary = {"budget": {"env_steps_per_condition": steps, "init": init, "target_box": target_box,
-                          "bc_episodes": SCALE["bc_episodes"],
-                          "bc_epochs": SCALE["bc_epochs"], "paper_env_steps": 2_000_000, "topology": "mh"},
+                          "bc_episodes": SCALE["bc_episodes"], "bc_epochs": SCALE["bc_epochs"],
+                          "bc_patience": _defaults().train.bc_patience, "paper_env_steps": 2_000_000,
+                          "topology": "mh"},
                "conditions": {}}
-    for h in hidden:
-        started = time.time()
+    for h in hidden:  # the end-to-end wall time (demonstrations, clone, PPO, evaluations) is the manifest's
         trained = train(f"mh_h{h}", "mh", h, steps, steps, runs, out, init, sets if init == "bc" else (box,))
-        summary["conditions"][f"mh_h{h}"] = {"hidden": h, "env_steps": steps, "training": trained,
-                                            "script_wall_s": round(time.time() - started, 1)}
+        summary["conditions"][f"mh_h{h}"] = {"hidden": h, "env_steps": steps, "training": trained}
         (out / "training.json").write_text(json.dumps(summary, indent=2) + "\n")
     policy = (out / "mh_h{hidden}.npz").relative_to(REPO)
     print(run_grid(grid_file, runs.parent / "grid-scale", "--set", f'policy="{policy}"', "--set",
                    _runs_set(target_box)))
+    seeds = [grid.base_seed + r for r in range(grid.replicates)]
+    path = out / "evaluation.json"
+    ev = json.loads(path.read_text()) if path.is_file() else {}
+    if ev.get("seeds") != seeds or ev.get("target_box") != target_box:
+        ev = {"seeds": seeds, "target_box": target_box, "reference": {}, "conditions": {}}
+    for h in hidden:
+        name = f"mh_h{h}"
+        if ev["conditions"].get(name, {}).get("env_steps") != summary["conditions"][name]["training"].get(
+                "env_steps"):
+            ev["conditions"][name] = {"hidden": h, "env_steps": summary["conditions"][name]["training"].get(
+                "env_steps"), **twin_eval(name, "mh", out, ev["reference"], target_box, seeds)}
+            path.write_text(json.dumps(ev, indent=2) + "\n")
+        c, ref = ev["conditions"][name], ev["reference"]["mh"]
+        print(f"{name}: boxes clone {c.get('clone', {}).get('mean', {}).get('transport')}, ppo "
+              f"{c['ppo']['mean']['transport']}, baseline {ref['baseline']['mean']['transport']}; map ppo "
+              f"{c['ppo']['mean']['map_accuracy']:.1f}, random {ref['random']['mean']['map_accuracy']:.1f}",
+              file=sys.stderr)
     return 0
 
 

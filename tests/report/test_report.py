@@ -36,6 +36,14 @@ def test_the_report_has_the_papers_figures_and_numbers(tmp_path, results_table):
     assert main["mixed_model"]["lrt_topology"]["p"] < 1e-6 and main["mixed_model"]["lrt_scale"]["p"] > 0.01
     scale = numbers["sections"]["scale: scale sweep (Fig. 2d)"]["piecewise"]
     assert abs(2 ** scale["breakpoint"] - 1024) < 300  # the fixture plateaus at H = 1024
+    # the sweep's raw parts per size beside the normalised fit
+    sweep = results_table[results_table["experiment"] == "scale"]
+    per = numbers["sections"]["scale: scale sweep (Fig. 2d)"]["per_hidden"]
+    h64 = sweep[sweep["hidden"] == 64]
+    assert [r["hidden"] for r in per] == [32, 64, 128, 256, 512, 1024, 2048, 4096] and per[1]["runs"] == 3
+    assert per[1]["transport_mean"] == pytest.approx(h64["transport"].mean())
+    assert per[1]["score_std"] == pytest.approx(h64["score"].std())
+    assert f"{h64['score'].mean():.1f} +- {h64['score'].std():.1f}" in md
     loss = numbers["sections"]["loss: robustness to packet loss (Fig. 4a)"]["collapse_points"]
     fc = next(r for r in loss if r["topology"] == "fc")
     assert 0.1 < fc["collapse_point"] < 0.3  # FC's baseline is lowest: it collapses first
@@ -53,7 +61,7 @@ def test_the_report_has_the_papers_figures_and_numbers(tmp_path, results_table):
     assert rows["ordering at H = 128"]["paper"] == "MH > SW > RING > FC"
     assert rows["highest specialisation"]["ours"] == "MH"
     html = (tmp_path / "r" / "report.html").read_text()
-    assert html.count("<img") == 7 and html.count("<table>") == 6 and "<li>" in html
+    assert html.count("<img") == 7 and html.count("<table>") == 7 and "<li>" in html
 
 
 def test_html_renders_the_markdown_subset():

@@ -31,9 +31,10 @@ DISCUSSION = "\n".join([
     "- **Policies.** Ours are not trained as the paper's were (2e6 environment steps of PPO from scratch per "
     "condition, ~3000 GPU hours): each is our scripted baseline cloned (its actions on the same observations, in "
     "the twin, on the condition's topology), then 200 000 environment steps of PPO that keep the demonstrations' "
-    "cross-entropy in the loss (`policies/evaluation.json`; the scale sweep's have a smaller budget, "
-    "`policies/scale/training.json`). They deliver boxes at about the baseline's rate, so differences between "
-    "topologies and sizes carry what the baseline does on each topology and how closely each size clones it.",
+    "cross-entropy in the loss (`policies/evaluation.json`). They deliver boxes at about the baseline's rate, so "
+    "differences between topologies and sizes carry what the baseline does on each topology and how closely each "
+    "size clones it. The scale sweep's have a smaller budget, the same at every size "
+    "(`policies/scale/training.json`), so Fig. 2d shows what each width learns from that budget.",
     "- **Emulated days.** Blocks are emulated days with small random changes of floor friction, motor force and "
     "LiDAR noise; the paper's days were real.",
     "- **The world is an emulator**, not the paper's arena: physics, sensors and layout are ours (docs/world.md).",

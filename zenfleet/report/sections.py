@@ -264,6 +264,18 @@ def _ranked(order: list[str], means: pd.Series) -> str:
 def scale_section(name: str, df: pd.DataFrame, figures: Path, n_boot: int) -> Section:
     df, _ = prepare(df)
     s = Section(f"{name}: scale sweep (Fig. 2d)")
+    # One topology, so energy barely varies and the score is what the robots do: its parts per size, in units
+    per = df.groupby("hidden")[["transport", "map_accuracy", "energy_j", "score"]].agg(["mean", "std", "count"])
+    s.numbers["per_hidden"] = [{"hidden": int(h), **{f"{k}_{st}": float(r[(k, st)]) for k in
+                                                     ("transport", "map_accuracy", "energy_j", "score")
+                                                     for st in ("mean", "std")}, "runs": int(r[("score", "count")])}
+                               for h, r in per.iterrows()]
+    s.add("Per size, mean +- standard deviation over the runs:", "")
+    s.add(*table(["H", "runs", "boxes", "map %", "energy J", "score"],
+                 [[int(h), int(r[("score", "count")]),
+                   *(f"{r[(k, 'mean')]:.{d}f} +- {r[(k, 'std')]:.{d}f}" for k, d in
+                     (("transport", 2), ("map_accuracy", 1), ("energy_j", 0), ("score", 1)))]
+                  for h, r in per.iterrows()]))
     try:
         fit = stats.piecewise_regression(df["log2h"].to_numpy(), df["score_norm"].to_numpy(), n_boot=n_boot, seed=0)
     except ValueError as exc:
