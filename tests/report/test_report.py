@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -44,6 +45,9 @@ def test_the_report_has_the_papers_figures_and_numbers(tmp_path, results_table):
     assert per[1]["transport_mean"] == pytest.approx(h64["transport"].mean())
     assert per[1]["score_std"] == pytest.approx(h64["score"].std())
     assert f"{h64['score'].mean():.1f} +- {h64['score'].std():.1f}" in md
+    line = numbers["sections"]["scale: scale sweep (Fig. 2d)"]["linear_per_doubling"]["transport"]
+    slope, _ = np.polyfit(np.log2(sweep["hidden"]), sweep["transport"], 1)
+    assert line["slope"] == pytest.approx(slope) and line["se"] > 0
     loss = numbers["sections"]["loss: robustness to packet loss (Fig. 4a)"]["collapse_points"]
     fc = next(r for r in loss if r["topology"] == "fc")
     assert 0.1 < fc["collapse_point"] < 0.3  # FC's baseline is lowest: it collapses first

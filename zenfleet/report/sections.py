@@ -276,6 +276,11 @@ def scale_section(name: str, df: pd.DataFrame, figures: Path, n_boot: int) -> Se
                    *(f"{r[(k, 'mean')]:.{d}f} +- {r[(k, 'std')]:.{d}f}" for k, d in
                      (("transport", 2), ("map_accuracy", 1), ("energy_j", 0), ("score", 1)))]
                   for h, r in per.iterrows()]))
+    lines = {k: _slope(df["log2h"].to_numpy(float), df[k].to_numpy(float)) for k in ("transport", "map_accuracy")}
+    s.numbers["linear_per_doubling"] = {k: {"slope": b, "se": se} for k, (b, se) in lines.items()}
+    s.add(f"One line in log2 H through every run, per doubling of H: boxes {fmt(lines['transport'][0], 3)} +- "
+          f"{fmt(lines['transport'][1], 3)}, map accuracy {fmt(lines['map_accuracy'][0], 3)} +- "
+          f"{fmt(lines['map_accuracy'][1], 3)} points.", "")
     try:
         fit = stats.piecewise_regression(df["log2h"].to_numpy(), df["score_norm"].to_numpy(), n_boot=n_boot, seed=0)
     except ValueError as exc:
