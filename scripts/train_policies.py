@@ -272,8 +272,8 @@ def main() -> int:
 
 def scale(steps: int, runs: Path, out: Path, init: str, target_box: str) -> int:
     """MH at every H of the scale sweep with one budget (SCALE), then the sweep itself in the twin, and each
-    size's clone and checkpoint beside the scripted baseline and the random policy on the grid's seeds (the
-    twin without the grid's day effects) into <out>/evaluation.json."""
+    size's clone and checkpoint beside the scripted baseline and the random policy on the grid's seeds into
+    <out>/evaluation.json (its checkpoint's runs equal the grid's: one block, the same seeds)."""
     grid_file = REPO / "configs" / "grids" / "scale.toml"
     grid = load_grid(grid_file)
     hidden = grid.hidden
