@@ -300,10 +300,10 @@ def scale(steps: int, runs: Path, out: Path, init: str, target_box: str) -> int:
         ev = {"seeds": seeds, "target_box": target_box, "reference": {}, "conditions": {}}
     for h in hidden:
         name = f"mh_h{h}"
-        if ev["conditions"].get(name, {}).get("env_steps") != summary["conditions"][name]["training"].get(
-                "env_steps"):
-            ev["conditions"][name] = {"hidden": h, "env_steps": summary["conditions"][name]["training"].get(
-                "env_steps"), **twin_eval(name, "mh", out, ev["reference"], target_box, seeds)}
+        env_steps = summary["conditions"][name]["training"].get("env_steps")
+        if ev["conditions"].get(name, {}).get("env_steps") != env_steps:
+            ev["conditions"][name] = {"hidden": h, "env_steps": env_steps,
+                                      **twin_eval(name, "mh", out, ev["reference"], target_box, seeds)}
             path.write_text(json.dumps(ev, indent=2) + "\n")
         c, ref = ev["conditions"][name], ev["reference"]["mh"]
         print(f"{name}: boxes clone {c.get('clone', {}).get('mean', {}).get('transport')}, ppo "

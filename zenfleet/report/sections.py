@@ -264,10 +264,10 @@ def _ranked(order: list[str], means: pd.Series) -> str:
 def scale_section(name: str, df: pd.DataFrame, figures: Path, n_boot: int) -> Section:
     df, _ = prepare(df)
     s = Section(f"{name}: scale sweep (Fig. 2d)")
-    # One topology, so energy barely varies and the score is what the robots do: its parts per size, in units
-    per = df.groupby("hidden")[["transport", "map_accuracy", "energy_j", "score"]].agg(["mean", "std", "count"])
-    s.numbers["per_hidden"] = [{"hidden": int(h), **{f"{k}_{st}": float(r[(k, st)]) for k in
-                                                     ("transport", "map_accuracy", "energy_j", "score")
+    # One topology, so energy barely varies and the score is what the robots do: its raw parts per size
+    parts = ("transport", "map_accuracy", "energy_j", "score")
+    per = df.groupby("hidden")[list(parts)].agg(["mean", "std", "count"])
+    s.numbers["per_hidden"] = [{"hidden": int(h), **{f"{k}_{st}": float(r[(k, st)]) for k in parts
                                                      for st in ("mean", "std")}, "runs": int(r[("score", "count")])}
                                for h, r in per.iterrows()]
     s.add("Per size, mean +- standard deviation over the runs:", "")
